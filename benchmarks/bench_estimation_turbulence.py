@@ -1,21 +1,30 @@
-"""The EKF's wind and attitude in turbulence, before and after the gust state (issue 5).
+"""The EKF in a steady 8 m/s wind with Dryden-moderate turbulence, over several flights (issue 5).
 
-Flies the synthetic flights of tests/test_estimation_synthetic.py (same seed, same
-flights): calm, a steady 8 m/s wind, and 8 m/s with Dryden light and moderate turbulence,
-and runs three filters over each in the same run:
+Synthetic flights (companiond.estimation.synthetic, the flights of
+tests/test_estimation_synthetic.py: the aerosonde under a small pilot through turns and
+S-turns; body-axis first-order Gauss-Markov gusts with MIL-F-8785C's low-altitude moderate
+intensities, sigma_u = sigma_v = 2.12, sigma_w = 1.4 m/s, L_u = L_v = 200 m, L_w = 50 m),
+``N_FLIGHTS`` independent realisations flown side by side from one seed, the wind from a
+different direction in each. Two filters: the defaults and the Dryden-moderate preset
+``gust_sigma=2.12``.
 
-- ``before``: one wind state that is the local air mass (``gust_sigma`` ~ 0, the old
-  ``wind_walk`` 0.5: the filter as it was before the gust state, to the printed digit);
-- ``after``: the defaults (steady wind walk 0.2 + Gauss-Markov gust, sigma 1.5 m/s);
-- ``moderate``: the defaults with the Dryden-moderate preset ``gust_sigma=2.12``.
+What "wind error" means here (docs/estimation.md, "Wind in turbulence"):
 
-Per case it prints attitude RMS (roll, pitch, yaw) [deg], wind error against the steady
-wind (``wind_ne``) and against the local air mass (``wind_ne + gust_ne`` against steady +
-gust) [m/s, RMS of the horizontal error norm after the 30 s settling], and two bounds
-no filter can beat on these flights, computed from the truth: the steady-wind error of the
-causal running mean of the true local air mass, and of its whole-flight mean.
+- **air mass**: the filter's total wind ``wind_ne + gust_ne`` against the true local
+  horizontal wind at the aircraft (steady + gust): what the wind triangle observes;
+- **steady**: ``wind_ne`` against the steady wind. It cannot beat the gust's own
+  low-frequency content over the flight, so it is reported on long flights
+  (``LONG_S``, over their second half) next to the **floor** of that flight: the distance
+  of the true air mass's mean over the whole flight from the steady wind (non-causal: no
+  filter can do better), and on the 120 s flights next to the causal running mean of the
+  true air mass (the old bound).
 
-Run: ``/opt/venv/bin/python benchmarks/bench_estimation_turbulence.py`` (~25 s).
+Also: attitude RMS per axis (roll, pitch, yaw) after the first 30 s, and the share of time
+the 9-dof NEES (position, velocity, attitude) is inside its two-sided 95% chi-square
+interval (default tuning, not matched to the flight's noise; the test matches it).
+
+Run: ``/opt/venv/bin/python benchmarks/bench_estimation_turbulence.py [--quick]``
+(~2.5 min; ``--quick``: 3 flights, long flights of 300 s). Prints figures; asserts nothing.
 """
 
 from __future__ import annotations
@@ -27,53 +36,105 @@ import time
 from pathlib import Path
 
 import numpy as np
+from scipy.stats import chi2
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 import test_estimation_synthetic as T  # noqa: N812  (the test's own helpers and cases)
 
 from companiond.estimation import EkfParams
-from companiond.estimation.synthetic import fly
+from companiond.estimation.synthetic import FlightCase, fly
 
-FILTERS = {
-    "before": dict(gust_sigma=1e-6, wind_walk=0.5),
-    "after": {},
-    "moderate": dict(gust_sigma=2.12),
-}
-NAMES = ("calm", "wind8", "wind8_light", "wind8_moderate")
+SEED = 20261212
+N_FLIGHTS = 5
+SHORT_S = 120.0
+LONG_S = 600.0
+FILTERS = {"default": {}, "preset": dict(gust_sigma=2.12)}
 
 
-def _bounds(flight) -> tuple[float, float]:
-    """Steady-wind error [m/s] of the causal running mean of the true air mass, and of its
-    mean over the whole flight (non-causal): what perfect air-mass tracking gives."""
-    g = flight.wind_ned[:, :2] - np.asarray(flight.case.wind_ned[:2])
-    sel = flight.t >= flight.t[0] + T.SETTLE_S
+def cases(n: int) -> list[FlightCase]:
+    """8 m/s from a different direction in each flight, moderate turbulence."""
+    return [FlightCase(wind_ned=T._wind_from(8.0, 30.0 + 360.0 * i / n),
+                       gust_sigma_b=T.MODERATE) for i in range(n)]
+
+
+def evaluate(flight, params: EkfParams, long_window: bool = False) -> dict:
+    """Errors of one filter over one flight (see the module docstring)."""
+    with contextlib.redirect_stdout(io.StringIO()):
+        Tm, X, P, _, _, origin = T._run(flight, params)
+    e = T._errors(flight, Tm, X, origin)
+    sel = Tm >= Tm[0] + T.SETTLE_S
+    out = {
+        "att": np.degrees(T._rms(e["euler"][sel])),
+        "air_mass": float(T._rms(np.linalg.norm(e["wind_total"][sel], axis=1))),
+        "steady": float(T._rms(np.linalg.norm(e["wind_steady"][sel], axis=1))),
+        "k_as": float(X[-1, 18]),
+    }
+    err = np.concatenate([e["p"], e["v"], e["th"]], axis=1)[sel]
+    Pb = P[sel][:, :9, :9]
+    nees = np.einsum("ki,ki->k", err, np.linalg.solve(Pb, err[..., None])[..., 0])
+    out["nees_inside"] = float(np.mean((nees >= chi2.ppf(0.025, 9)) & (nees <= chi2.ppf(0.975, 9))))
+    out["nees_below"] = float(np.mean(nees < chi2.ppf(0.025, 9)))  # conservative share
+    out["nees_mean"] = float(nees.mean())
+    g = flight.wind_ned[:, :2] - np.asarray(flight.case.wind_ned[:2])  # true gust, horizontal
+    out["floor_whole"] = float(np.linalg.norm(g.mean(axis=0)))
     running = np.cumsum(g, axis=0) / np.arange(1, len(g) + 1)[:, None]
-    rms = float(np.sqrt(np.mean(np.sum(running[sel] ** 2, axis=1))))
-    return rms, float(np.linalg.norm(g.mean(axis=0)))
+    k = np.searchsorted(flight.t, Tm)
+    out["floor_causal"] = float(T._rms(np.linalg.norm(running[k][sel], axis=1)))
+    if long_window:
+        late = Tm >= Tm[0] + 0.5 * (Tm[-1] - Tm[0])
+        out["steady_late"] = float(T._rms(np.linalg.norm(e["wind_steady"][late], axis=1)))
+    return out
 
 
-def main() -> int:
+def _line(label: str, r: dict, keys) -> str:
+    parts = [f"{label:12s} att {np.array2string(np.round(r['att'], 3)):22s}"]
+    parts += [f"{k} {r[k]:.2f}" for k in keys]
+    return "  ".join(parts)
+
+
+def main(argv: list[str]) -> int:
+    quick = "--quick" in argv
+    n = 3 if quick else N_FLIGHTS
+    long_s = 300.0 if quick else LONG_S
     t0 = time.perf_counter()
-    rng = np.random.default_rng(20260512)  # the test's seed: the same flights
-    flights = dict(zip(T.CASES, fly(list(T.CASES.values()), T.DURATION_S, rng), strict=True))
-    print(f"flew {len(flights)} cases x {T.DURATION_S:.0f} s in {time.perf_counter() - t0:.1f} s")
-    print(f"{'case':15s} {'filter':9s} {'att RMS deg (roll pitch yaw)':30s} "
-          f"{'wind vs steady':>14s} {'vs local air':>12s}")
-    for name in NAMES:
-        f = flights[name]
-        for label, kw in FILTERS.items():
-            with contextlib.redirect_stdout(io.StringIO()):
-                Tm, X, _, _, _, origin = T._run(f, EkfParams(**kw))
-                att, _, _, ws, wt = T._report(name, Tm, T._errors(f, Tm, X, origin))
-            print(f"{name:15s} {label:9s} {np.array2string(np.round(att, 3)):30s} "
-                  f"{ws:14.3f} {wt:12.3f}")
-        causal, whole = _bounds(f)
-        print(f"{name:15s} {'bound':9s} {'(truth air mass averaged)':30s} {causal:14.3f} "
-              f"{'':12s} (whole-flight mean {whole:.3f})")
+    short = fly(cases(n), SHORT_S, np.random.default_rng(SEED))
+    print(f"{n} flights x {SHORT_S:.0f} s, 8 m/s + Dryden moderate (seed {SEED}), "
+          f"flown in {time.perf_counter() - t0:.1f} s")
+    keys = ("air_mass", "steady", "floor_causal", "nees_inside", "nees_below", "nees_mean", "k_as")
+    summary: dict[str, list] = {name: [] for name in FILTERS}
+    for i, f in enumerate(short):
+        for name, kw in FILTERS.items():
+            r = evaluate(f, EkfParams(**kw))
+            summary[name].append(r)
+            print(_line(f"#{i} {name}", r, keys))
+    for name, rs in summary.items():
+        att = np.array([r["att"] for r in rs])
+        mean = {k: np.mean([r[k] for r in rs]) for k in rs[0] if k != "att"}
+        print(f"{name:8s} over {n} flights: attitude RMS deg mean {np.round(att.mean(0), 3)} "
+              f"max {np.round(att.max(0), 3)}; air-mass error mean {mean['air_mass']:.2f} max "
+              f"{np.max([r['air_mass'] for r in rs]):.2f} m/s; steady {mean['steady']:.2f} m/s "
+              f"(causal floor {mean['floor_causal']:.2f}); NEES inside "
+              f"{100 * mean['nees_inside']:.0f}%, below {100 * mean['nees_below']:.0f}%, "
+              f"mean {mean['nees_mean']:.1f}")
+
+    t1 = time.perf_counter()
+    long = fly(cases(n), long_s, np.random.default_rng(SEED + 1))
+    print(f"\n{n} flights x {long_s:.0f} s flown in {time.perf_counter() - t1:.1f} s "
+          f"(steady wind over the second half against the whole-flight floor)")
+    rs = []
+    for i, f in enumerate(long):
+        r = evaluate(f, EkfParams(), long_window=True)
+        rs.append(r)
+        print(_line(f"#{i} default", r, ("steady_late", "floor_whole", "air_mass", "k_as")))
+    print(f"default over {n} flights of {long_s:.0f} s: steady-wind error (second half) mean "
+          f"{np.mean([r['steady_late'] for r in rs]):.2f} max {np.max([r['steady_late'] for r in rs]):.2f}"
+          f" m/s; floor (true air-mass mean vs steady) mean "
+          f"{np.mean([r['floor_whole'] for r in rs]):.2f} max {np.max([r['floor_whole'] for r in rs]):.2f}"
+          f" m/s; attitude max {np.round(np.max([r['att'] for r in rs], axis=0), 3)} deg")
     print(f"total {time.perf_counter() - t0:.1f} s")
     return 0
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(main(sys.argv[1:]))

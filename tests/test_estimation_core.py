@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 import companiond.estimation as estimation
 from companiond.estimation import EkfParams, EkfParamsError, Health, ekf, estimate, initial_state, step
 from companiond.estimation.synthetic import FlightCase, fly
-from companiond.model.frames import euler_from_quaternion, wrap_pi
+from companiond.model.frames import R_ned_b_from_quaternion, euler_from_quaternion, wrap_pi
 from hal.samples import GpsFix, Imu
 
 PARAMS = EkfParams()
@@ -175,7 +175,9 @@ def test_measurement_jacobians_match_finite_differences_over_the_error_state(see
 def test_air_velocity_is_ground_velocity_less_wind_and_gust():
     x = _random_flight_state(np.random.default_rng(3))
     u = ekf.air_velocity_ned(x)
-    np.testing.assert_array_equal(u, x[3:6] - np.r_[x[16:18] + x[20:22], 0.0])
+    R = R_ned_b_from_quaternion(x[6:10])
+    np.testing.assert_allclose(u, x[3:6] - np.r_[x[16:18], 0.0] - R[:, :2] @ x[20:22],
+                               rtol=0, atol=1e-12)  # the gust is along body x and y
     assert ekf.h_airspeed(x)[0] == pytest.approx(x[18] * np.linalg.norm(u), rel=1e-12)
     e = estimate(dataclasses.replace(initial_state(), x=x, P=np.eye(ekf.DIM_ERROR),
                                      ref_lat_deg=47.0, ref_lon_deg=8.0, ref_alt_m=400.0))

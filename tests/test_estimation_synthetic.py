@@ -90,8 +90,13 @@ def _errors(flight, T, X, origin):
         "p": p_true - X[:, 0:3], "v": flight.v_ned[k] - X[:, 3:6], "th": dth,
         "euler": d_euler, "wind_steady": X[:, 16:18] - np.asarray(flight.case.wind_ned[:2]),
         # the air mass the aircraft is in: steady wind + gust, against steady + gust
-        "wind_total": X[:, 16:18] + X[:, 20:22] - flight.wind_ned[k, :2],
+        "wind_total": X[:, 16:18] + _gust_ne(R_est, X) - flight.wind_ned[k, :2],
     }
+
+
+def _gust_ne(R_est, X):
+    """Horizontal NED image of the filter's body-axis gust state ``R [u_g, v_g, 0]``."""
+    return (R_est[:, :2, 0] * X[:, 20:21] + R_est[:, :2, 1] * X[:, 21:22])
 
 
 def _rms(a, axis=0):
@@ -136,7 +141,8 @@ def _air_mass_bound(flight):
 def test_light_turbulence_meets_the_targets(flights):
     """Dryden "light" (1.06 m/s), default tuning. Before the gust state (one wind state
     for the local air mass): attitude 0.20/0.23/0.43 deg, wind 1.46 m/s against the steady
-    wind, 1.01 against the air mass; now 0.13/0.16/0.33, 0.82 and 0.97."""
+    wind, 1.01 against the air mass; NED gust state 0.13/0.16/0.33, 0.82 and 0.97; now
+    (body-axis gust, EKF3 noise densities) 0.08/0.09/0.18, 0.59 and 0.70."""
     f = flights["wind8_light"]
     T, X, _, _, _, origin = _run(f, EkfParams())
     att, _, _, ws, wt = _report("wind8_light", T, _errors(f, T, X, origin))
@@ -147,16 +153,20 @@ def test_light_turbulence_meets_the_targets(flights):
 
 @pytest.mark.parametrize("preset", ["default", "moderate"])
 def test_moderate_turbulence_is_bounded(flights, preset):
-    """Dryden "moderate" (2.12 m/s): issue 5's target case, reached for attitude with the
-    Dryden-moderate preset (``gust_sigma=2.12``), not for the steady wind.
+    """Dryden "moderate" (2.12 m/s): issue 5's target case. Attitude meets the target with
+    the defaults and the Dryden-moderate preset (``gust_sigma=2.12``); the steady wind
+    cannot in 120 s (docs/estimation.md, "Wind in turbulence").
 
     The gusts are 2.9 m/s RMS horizontally and correlated over L / Va = 8 s; what the
     sensors see is the air mass. Even its true value, averaged causally from takeoff,
     misses the steady wind by 1.2 m/s RMS on this flight (0.75 m/s for the whole-flight
-    mean): < 0.5 m/s needs several minutes of flight, not 90 s. Before the gust state:
-    attitude 0.23/0.41/1.25 deg, wind 2.36 m/s against the steady wind, 1.36 against the
-    air mass; now (default / preset) 0.16/0.27/0.91 and 0.12/0.19/0.66 deg, 1.51 / 1.57
-    and 1.32 / 1.49 m/s.
+    mean): < 0.5 m/s needs several minutes of flight (benchmarks/
+    bench_estimation_turbulence.py: 0.41 m/s mean over the second half of 600 s flights).
+    Before the gust state: attitude 0.23/0.41/1.25 deg, wind 2.36 m/s against the steady
+    wind, 1.36 against the air mass; with the NED gust state (default / preset)
+    0.16/0.27/0.91 and 0.12/0.19/0.66 deg, 1.51 / 1.57 and 1.32 / 1.49 m/s; now (body-axis
+    gust, EKF3's noise densities) 0.08/0.10/0.31 and 0.07/0.09/0.26 deg, 1.08 / 1.26 and
+    1.11 / 1.13 m/s.
     """
     f = flights["wind8_moderate"]
     params = EkfParams() if preset == "default" else EkfParams(gust_sigma=2.12)
@@ -165,11 +175,51 @@ def test_moderate_turbulence_is_bounded(flights, preset):
     bound = _air_mass_bound(f)
     print(f"steady-wind error of the running mean of the true air mass: {bound:.2f} m/s")
     assert bound > 1.0  # the target is out of reach on this flight (see above)
-    assert np.all(att < (1.0 if preset == "default" else 0.8)), att
-    assert np.all(vel < 0.3)
-    assert ws < 1.8  # the single-wind-state filter: 2.36
+    assert np.all(att < 0.5), att  # issue 5's target (NED gust: yaw 0.91 / 0.66)
+    assert np.all(vel < 0.2)
+    assert ws < 1.6  # the single-wind-state filter: 2.36
     assert ws < 1.5 * bound
-    assert wt < 1.7
+    assert wt < 1.4  # NED gust state: 1.32 / 1.49
+
+
+TURBULENT_SEED = 20261213
+
+
+@pytest.fixture(scope="module")
+def turbulent_flights():
+    """Three more Dryden-moderate flights in 8 m/s (other realisations, other wind
+    directions), so the turbulence bounds do not rest on one lucky seed."""
+    cases = [FlightCase(wind_ned=_wind_from(8.0, 75.0 + 120.0 * i), gust_sigma_b=MODERATE)
+             for i in range(3)]
+    return fly(cases, DURATION_S, np.random.default_rng(TURBULENT_SEED))
+
+
+def test_moderate_turbulence_meets_the_attitude_target_on_several_flights(turbulent_flights):
+    """Issue 5's attitude target (< 0.5 deg per axis) in 8 m/s + Dryden moderate, default
+    tuning, on every flight. Measured on 5 other flights (benchmarks/
+    bench_estimation_turbulence.py): max 0.10 / 0.16 / 0.34 deg, air mass 0.98-1.20 m/s,
+    pitot scale 0.97-1.01; here 0.09 / 0.15 / 0.26 deg, 0.92-1.35 m/s, 0.967-1.041. Before
+    the body-axis gust and the EKF3 noise densities: max 0.25 / 0.52 / 0.89 deg, air mass
+    1.14-1.87 m/s, scale 0.99-1.06."""
+    att_all, air, steady, scale_err = [], [], [], []
+    for i, f in enumerate(turbulent_flights):
+        T, X, _, _, _, origin = _run(f, EkfParams())
+        att, vel, _, ws, wt = _report(f"moderate #{i}", T, _errors(f, T, X, origin))
+        att_all.append(att)
+        air.append(wt)
+        steady.append(ws)
+        assert np.all(att < 0.5), (i, att)
+        assert np.all(vel < 0.2), (i, vel)
+        assert wt < 1.5, (i, wt)  # against the local air mass
+        scale_err.append(abs(X[-1, 18] - 1.0))
+        # a 120 s flight's mean longitudinal gust (+-0.8 m/s) looks like a pitot scale of
+        # 1 +- 0.03; a filter that takes gusts for a scale drifts further (NED gust: 1.06)
+        assert scale_err[-1] < 0.06, (i, X[-1, 18])
+    att_all = np.array(att_all)
+    assert att_all[:, 2].mean() < 0.4, att_all
+    assert np.mean(air) < 1.3, air
+    assert np.mean(steady) < 1.4, steady  # 120 s: bounded by the gusts' own mean
+    assert np.mean(scale_err) < 0.04, scale_err
 
 
 @pytest.mark.parametrize(("name", "gust_sigma", "min_inside"), [
@@ -181,10 +231,10 @@ def test_nees_inside_its_95_percent_bounds(flights, name, gust_sigma, min_inside
     inside the two-sided 95% chi-square interval at least 90% of the time (issue 5).
 
     Steady wind: no turbulence, so the matched gust intensity is ~0 (with the default
-    1.5 m/s the filter is conservative there: 79% inside, 21% below the interval).
-    Moderate turbulence, gust intensity matched: 84% inside (mean 10.9, slightly
-    optimistic: the flight's gusts are body-axis and vertical too, the filter's horizontal
-    NED); without a gust state (one wind state, ``gust_sigma`` ~ 0) 41%, mean 50.
+    1.5 m/s the filter is conservative there: 79% inside, 21% below the interval); 91.6%,
+    mean 6.2. Moderate turbulence, gust intensity matched: 86.7% inside (mean 10.1,
+    slightly optimistic: the flight's vertical gust has no state; with the NED gust state
+    84%, mean 10.9); without a gust state (one wind state, ``gust_sigma`` ~ 0) 41%, mean 50.
     """
     f = flights[name]
     c = f.case

@@ -6,7 +6,7 @@ An error-state (multiplicative) extended Kalman filter. The *nominal* state ``x`
 numbers) is integrated with the full nonlinear strapdown equations; the filter's
 covariance ``P`` (21 x 21) describes the small *error* ``dx`` of that nominal state::
 
-    x  = [p_ned(3), v_ned(3), q(4), b_g(3), b_a(3), wind_ne(2), k_as(1), b_baro(1), gust_ne(2)]
+    x  = [p_ned(3), v_ned(3), q(4), b_g(3), b_a(3), wind_ne(2), k_as(1), b_baro(1), gust_b(2)]
     dx = [dp(3),    dv(3),    dth(3), db_g(3), db_a(3), dwind(2), dk_as(1), db_baro(1),
           dgust(2)]
 
@@ -14,8 +14,9 @@ covariance ``P`` (21 x 21) describes the small *error* ``dx`` of that nominal st
 attitude error as a small rotation expressed in NED (``R_true = (I + [dth]x) R``), so the
 attitude's covariance is a well-behaved 3x3 block with no quaternion norm constraint.
 ``b_g``, ``b_a`` are the gyro and accelerometer biases (body), ``wind_ne`` the *steady*
-horizontal wind (a slow random walk), ``gust_ne`` the turbulence on top of it (below), so
-the air mass the aircraft is in moves at ``wind_ne + gust_ne`` over ground; ``k_as`` the
+horizontal wind (a slow random walk), ``gust_b`` the turbulence on top of it along the
+body x and y axes (below), so the air mass the aircraft is in moves at
+``[wind_ne, 0] + R [gust_b, 0]`` over ground; ``k_as`` the
 pitot scale: measured over true airspeed (SITL reads 0.938, a mis-set ARSPD_RATIO reads
 anything), ``b_baro`` the offset of the barometric down position from the true one [m]
 (weather, temperature: a slow walk, so GPS altitude anchors it and the baro smooths it).
@@ -34,12 +35,21 @@ wind state cannot be both: with the process noise to follow the gusts it reports
 wind (steady-wind error ~ the gust RMS); with little process noise the gusts become
 correlated airspeed and sideslip errors the filter explains with attitude and velocity
 errors (measured: yaw RMS 4.5 deg at a wind walk of 0.1 m/s^2/sqrt(Hz) in moderate
-turbulence). So the gust has its own state, a first-order Gauss-Markov process per NED
-axis (the Dryden spectrum's low-pass shape, MIL-F-8785C; B&M sec. 4.4; Groves 2013 sec.
-3.2.4 for the discrete form)::
+turbulence). So the gust has its own state, a first-order Gauss-Markov process per axis
+(the Dryden spectrum's low-pass shape, MIL-F-8785C; B&M sec. 4.4; Groves 2013 sec. 3.2.4
+for the discrete form)::
 
     gust' = exp(-dt / tau) gust + w,  tau = gust_length_m / Va,
     E[w^2] = gust_sigma^2 (1 - exp(-2 dt / tau))
+
+in the axes Dryden's spectra are defined in: the aircraft's own (longitudinal ``u_g``
+along body x, lateral ``v_g`` along body y; MIL-F-8785C, B&M eq. 4.20-4.22, and
+both of this project's simulators, companiond.model.wind and the synthetic flights, apply
+them so). The axes matter: a longitudinal gust is a slow airspeed offset that never turns
+relative to the nose, which a NED gust state could only explain as a pitot-scale error
+(measured in moderate turbulence: ``k_as`` 1.02-1.09 against a true 1.0) or, through the
+zero-sideslip constraint, as a heading error. The vertical gust ``w_g`` has no state: it is
+along body z, where neither the pitot (second order, ``w_g alpha``) nor the sideslip sees it.
 
 and the steady wind a slow walk. Both are observed only through their sum; they separate
 by their dynamics: what persists beyond ``tau`` is wind, what decays is gust. Innovation-
@@ -72,8 +82,10 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from filterpy.kalman import predict as _kf_predict
-from filterpy.kalman import update as _kf_update
+
+# filterpy.kalman's predict/update, imported so that scipy.stats is not (see _filterpy)
+from companiond.estimation._filterpy import kf_predict as _kf_predict
+from companiond.estimation._filterpy import kf_update as _kf_update
 
 __all__ = [
     "DIM_ERROR",
@@ -83,6 +95,7 @@ __all__ = [
     "Innovation",
     "air_velocity_ned",
     "gust_decay",
+    "gust_ned",
     "h_airspeed",
     "h_heading",
     "h_sideslip",
@@ -102,12 +115,12 @@ __all__ = [
 STATE_NAMES = (
     "p_n", "p_e", "p_d", "v_n", "v_e", "v_d", "q0", "q1", "q2", "q3",
     "bg_x", "bg_y", "bg_z", "ba_x", "ba_y", "ba_z", "wind_n", "wind_e", "k_as", "b_baro",
-    "gust_n", "gust_e",
+    "gust_u", "gust_v",
 )
 ERROR_NAMES = (
     "dp_n", "dp_e", "dp_d", "dv_n", "dv_e", "dv_d", "dth_n", "dth_e", "dth_d",
     "dbg_x", "dbg_y", "dbg_z", "dba_x", "dba_y", "dba_z", "dwind_n", "dwind_e", "dk_as",
-    "db_baro", "dgust_n", "dgust_e",
+    "db_baro", "dgust_u", "dgust_v",
 )
 DIM_STATE = 22
 DIM_ERROR = 21
@@ -192,24 +205,32 @@ def _normalised(q: np.ndarray) -> np.ndarray:
     return -q if q[0] < 0.0 else q
 
 
-def air_velocity_ned(x: np.ndarray) -> np.ndarray:
-    """Air-relative velocity ``v_ned - [w_n + g_n, w_e + g_e, 0]`` (NED) [m/s]: ground
-    velocity less the local air mass's (steady wind plus gust; vertical wind not modelled)."""
-    u = x[V_].copy()
-    u[:2] -= x[W_] + x[G_]
+def gust_ned(x: np.ndarray, R: np.ndarray | None = None) -> np.ndarray:
+    """The gust state ``gust_b = [u_g, v_g]`` (body x, y) in NED: ``R [u_g, v_g, 0]`` [m/s]."""
+    if R is None:
+        R = _R_ned_b(x[Q_])
+    gu, gv = x[20], x[21]
+    return R[:, 0] * gu + R[:, 1] * gv
+
+
+def air_velocity_ned(x: np.ndarray, R: np.ndarray | None = None) -> np.ndarray:
+    """Air-relative velocity ``v_ned - [w_n, w_e, 0] - R [u_g, v_g, 0]`` (NED) [m/s]: ground
+    velocity less the local air mass's (steady wind plus body-axis gust; no vertical wind)."""
+    u = x[V_] - gust_ned(x, R)
+    u[:2] -= x[W_]
     return u
 
 
-def gust_decay(x: np.ndarray, dt: float, params) -> float:
+def gust_decay(x: np.ndarray, dt: float, params, R: np.ndarray | None = None) -> float:
     """Gauss-Markov decay ``exp(-dt / tau)`` of the gust over ``dt``, ``tau = L / Va`` [-]."""
-    u = air_velocity_ned(x)
+    u = air_velocity_ned(x, R)
     va = max(math.sqrt(u @ u), params.min_flight_speed_m_s)
     return math.exp(-dt * va / params.gust_length_m)
 
 
 def _transition(R: np.ndarray, f_ned: np.ndarray, dt: float, decay: float = 1.0) -> np.ndarray:
     F = np.eye(DIM_ERROR)
-    F[19, 19] = F[20, 20] = decay  # dgust' = -dgust / tau
+    F[19, 19] = F[20, 20] = decay  # dgust' = -dgust / tau (body axes: no rotation term)
     F[0, 3] = F[1, 4] = F[2, 5] = dt  # dp' = dv
     F[DV, DTH] = -_skew(f_ned) * dt  # dv' = -[R f]x dth - R db_a
     F[DV, DBA] = -R * dt
@@ -284,7 +305,7 @@ def predict(x: np.ndarray, P: np.ndarray, accel_b, gyro_b, dt: float, params,
     x_new[P_] = x[P_] + v * dt + (0.5 * dt * dt) * a_ned  # p' = v
     x_new[V_] = v + a_ned * dt  # v' = R f + g
     x_new[Q_] = _normalised(_quat_mul(q, _quat_exp((gyro_b - x[BG_]) * dt)))  # q' = q (x) w/2
-    decay = gust_decay(x, dt, params)
+    decay = gust_decay(x, dt, params, R)
     x_new[G_] = decay * x[G_]  # gust' = -gust / tau
 
     F = _transition(R, f_ned, dt, decay)
@@ -371,18 +392,25 @@ def update_baro(x, P, p_d_meas: float, sigma: float, gate: float):
 
 
 def h_airspeed(x: np.ndarray) -> tuple[float, np.ndarray]:
-    """Measured airspeed ``k_as |v_ned - wind - gust|`` [m/s] and its Jacobian (1, 21).
+    """Measured airspeed ``k_as |v_ned - wind - R gust_b|`` [m/s] and its Jacobian (1, 21).
 
-    The air-relative velocity ``u = v_ned - [w_n + g_n, w_e + g_e, 0]``; the pitot reads the scale
-    ``k_as`` times its magnitude (B&M eq. 8.33, with the scale as a state).
+    The air-relative velocity ``u = v_ned - [w_n, w_e, 0] - R [u_g, v_g, 0]``; the pitot reads
+    the scale ``k_as`` times its magnitude (B&M eq. 8.33, with the scale as a state). With
+    ``R_true = (I + [dth]x) R``, ``du / d dth = [R g]x``.
     """
-    u = air_velocity_ned(x)
+    R = _R_ned_b(x[Q_])
+    g = gust_ned(x, R)
+    u = x[V_] - g
+    u[:2] -= x[W_]
     Va = math.sqrt(u @ u)
     k = x[K_]
     H = np.zeros((1, DIM_ERROR))
     if Va > 1e-6:
-        H[0, DV] = k * u / Va  # d|u|/dv
-        H[0, DW] = H[0, DG] = -k * u[:2] / Va  # d|u|/dw
+        e = (k / Va) * u
+        H[0, DV] = e  # d|u|/dv
+        H[0, DW] = -e[:2]  # d|u|/dw
+        H[0, DTH] = e @ _skew(g)  # the body gust turns with the attitude
+        H[0, DG] = -(e @ R[:, :2])  # d|u|/dgust_b
     H[0, DK] = Va
     return k * Va, H
 
@@ -395,18 +423,21 @@ def update_airspeed(x, P, airspeed_meas: float, sigma: float, gate: float):
 
 
 def h_sideslip(x: np.ndarray) -> tuple[float, np.ndarray]:
-    """Lateral air velocity in body axes ``e_y' R' (v - w - g)`` [m/s] and its Jacobian.
+    """Lateral air velocity in body axes ``e_y' R' (v - w) - v_g`` [m/s] and its Jacobian.
 
-    With ``R_true' = R' (I - [dth]x)``, ``d h / d dth = e_y' R' [u]x``.
+    The lateral gust ``v_g`` is along body y already; with ``R_true' = R' (I - [dth]x)``,
+    ``d h / d dth = e_y' R' [v - w]x``.
     """
     R = _R_ned_b(x[Q_])
-    u = air_velocity_ned(x)
+    u = x[V_].copy()
+    u[:2] -= x[W_]  # air velocity without the gust
     r_y = R[:, 1]  # body y axis in NED
     H = np.zeros((1, DIM_ERROR))
     H[0, DV] = r_y
-    H[0, DW] = H[0, DG] = -r_y[:2]
+    H[0, DW] = -r_y[:2]
     H[0, DTH] = r_y @ _skew(u)
-    return float(r_y @ u), H
+    H[0, 20] = -1.0  # dh / dv_g
+    return float(r_y @ u) - float(x[21]), H
 
 
 def update_sideslip(x, P, sigma: float, gate: float):

@@ -12,7 +12,9 @@ replay and by tests without asyncio. Each sample goes through the same three sta
 2. **Fusion** (:mod:`companiond.estimation.ekf`): IMU samples predict (``dt`` from their
    time stamps, sub-stepped across gaps); GPS position and velocity update against the
    nominal state at the fix's time of validity (``time_s - gps_delay_s``), read from a
-   short delayed-state history; baro, airspeed (only in flight, never from a dead pitot),
+   short delayed-state history, with their noise grown by the horizontal acceleration
+   (EKF3's manoeuvre scaling: a timing error is a velocity error in a turn); baro,
+   airspeed (only in flight, never from a dead pitot),
    the compass (tilt-compensated heading, with ``mag_declination_rad``), the autopilot's
    heading (only while no compass heading was accepted in the last two compass periods: it is the
    autopilot's fusion of that same compass) and a zero-sideslip pseudo-measurement update
@@ -163,8 +165,11 @@ class NavEstimate:
     airspeed_scale: float  # pitot reading over true airspeed [-]
     baro_bias_m: float  # baro down-position offset [m]
     P_diag: np.ndarray  # (21,) error-state variances (ekf.ERROR_NAMES)
-    #: (2,) turbulence: the local air mass moves at wind_ne + gust_ne over ground [m/s]
+    #: (2,) turbulence, horizontal NED: the local air mass moves at wind_ne + gust_ne over
+    #: ground [m/s] (the gust state is body-axis, ``gust_b``; this is its NED image)
     gust_ne: np.ndarray = field(default_factory=lambda: np.full(2, math.nan))
+    #: (2,) the gust state: longitudinal and lateral gust along body x and y [m/s]
+    gust_b: np.ndarray = field(default_factory=lambda: np.full(2, math.nan))
 
 
 _STATE_FIELDS = tuple(f.name for f in fields(EstimatorState))
@@ -527,7 +532,9 @@ def _gps_step(state: EstimatorState, fix: GpsFix, params: EkfParams) -> Estimato
     z = ned_from_geodetic(fix.lat_deg, fix.lon_deg, fix.alt_m,
                           state.ref_lat_deg, state.ref_lon_deg, state.ref_alt_m)
     p_then, v_then = _history_lookup(state.history, fix.time_s - params.gps_delay_s)
-    sigma_ne = max(params.gps_position_noise, fix.h_acc_m or 0.0)
+    a_h = _horizontal_accel(state)
+    sigma_ne = math.hypot(max(params.gps_position_noise, fix.h_acc_m or 0.0),
+                          params.gps_position_accel_scale_s2 * a_h)
     sigma_d = max(params.gps_altitude_noise, fix.v_acc_m or 0.0)
     x, P, inn = ekf.update_gps_position(state.x, state.P, z, sigma_ne, sigma_d,
                                         chi2_gate(params.gps_position_gate, 3), p_then)
@@ -549,12 +556,22 @@ def _gps_step(state: EstimatorState, fix: GpsFix, params: EkfParams) -> Estimato
             return _gps_reset(state, fix, z, v_meas, params)
         return state
     if v_meas is not None:
-        sigma_v = max(params.gps_velocity_noise, fix.vel_acc_m_s or 0.0)
+        sigma_v = math.hypot(max(params.gps_velocity_noise, fix.vel_acc_m_s or 0.0),
+                             params.gps_velocity_accel_scale_s * a_h)
         x, P, inn_v = ekf.update_gps_velocity(state.x, state.P, v_meas, sigma_v,
                                               chi2_gate(params.gps_velocity_gate, 2), v_then)
         state = _count(replace(state, x=x, P=P),
                        "gps_velocity:accepted" if inn_v.accepted else "gps_velocity:nis")
     return state
+
+
+def _horizontal_accel(state: EstimatorState) -> float:
+    """Magnitude of the horizontal acceleration [m/s^2] at the last IMU sample: the
+    horizontal part of ``R (f - b_a)`` (gravity is vertical)."""
+    if state.last_imu is None:
+        return 0.0
+    f_ned = ekf._R_ned_b(state.x[6:10]) @ (state.last_imu[1] - state.x[13:16])
+    return math.hypot(f_ned[0], f_ned[1])
 
 
 def _gps_reset(state, fix, z, v_meas, params) -> EstimatorState:
@@ -749,6 +766,7 @@ def estimate(state: EstimatorState) -> NavEstimate:
             wind_ne=np.full(2, math.nan), airspeed_m_s=math.nan, airspeed_scale=math.nan,
             baro_bias_m=math.nan,
             P_diag=np.full(ekf.DIM_ERROR, math.nan), gust_ne=np.full(2, math.nan),
+            gust_b=np.full(2, math.nan),
         )
     x = state.x
     lat, lon, alt = geodetic_from_ned(x[0:3], state.ref_lat_deg, state.ref_lon_deg, state.ref_alt_m)
@@ -761,5 +779,6 @@ def estimate(state: EstimatorState) -> NavEstimate:
         accel_bias_b=x[13:16].copy(), wind_ne=x[16:18].copy(),
         airspeed_m_s=float(np.linalg.norm(u)), airspeed_scale=float(x[18]),
         baro_bias_m=float(x[19]),
-        P_diag=np.diagonal(state.P).copy(), gust_ne=x[20:22].copy(),
+        P_diag=np.diagonal(state.P).copy(), gust_ne=ekf.gust_ned(x)[:2].copy(),
+        gust_b=x[20:22].copy(),
     )

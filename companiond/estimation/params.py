@@ -9,6 +9,16 @@ Default values are those of a small fixed-wing UAV with a MEMS IMU and a u-blox 
 in the ranges of ArduPilot EKF3's defaults (libraries/AP_NavEKF3/AP_NavEKF3.cpp: EK3_GYRO_P_NSE
 0.015 rad/s, EK3_ACC_P_NSE 0.35 m/s^2, EK3_WIND_P_NSE 0.2 m/s^2, EK3_GPS_DELAY 220 ms, EK3_EAS_NSE
 1.4 m/s), retuned on the synthetic flights of tests/test_estimation_synthetic.py.
+
+EKF3's IMU process noises are 1-sigma *rates per prediction step*, not densities: its
+covariance prediction adds ``(dt * EK3_GYRO_P_NSE)^2`` of angle per step of
+``EKF_TARGET_DT`` = 12 ms (AP_NavEKF3_core.h), so their densities are
+``0.015 sqrt(0.012)`` = 0.0016 rad/s/sqrt(Hz) and ``0.35 sqrt(0.012)`` = 0.038
+m/s^2/sqrt(Hz), the defaults here; the same for the wind, EK3_WIND_P_NSE 0.2 ->
+0.022 m/s^2/sqrt(Hz). (Until issue 5's turbulence work they were taken as
+densities, 0.005, 0.35 and 0.2: 3x, 9x and 9x too much process noise, which hid the heading
+information of the turns, GPS velocity against the rotated specific force, and left yaw
+to the wind triangle, which lateral gusts corrupt: docs/estimation.md, "Turbulence".)
 """
 
 from __future__ import annotations
@@ -19,7 +29,7 @@ from functools import lru_cache
 
 from companiond.model.constants import GRAVITY
 
-__all__ = ["EkfParams", "EkfParamsError", "chi2_gate"]
+__all__ = ["EkfParams", "EkfParamsError", "chi2_gate", "chi2_sf"]
 
 
 class EkfParamsError(ValueError):
@@ -31,14 +41,15 @@ class EkfParams:
     """Noise densities, gates, delays and health limits of the EKF (SI units, radians)."""
 
     # --- process noise (continuous-time densities) ---
-    gyro_noise: float = 0.005  # gyro white noise [rad/s/sqrt(Hz)] -> attitude random walk
-    accel_noise: float = 0.35  # accelerometer white noise [m/s^2/sqrt(Hz)] -> velocity RW
+    gyro_noise: float = 0.0016  # gyro white noise [rad/s/sqrt(Hz)] -> attitude RW (EKF3's)
+    accel_noise: float = 0.038  # accelerometer white noise [m/s^2/sqrt(Hz)] -> velocity RW
     gyro_bias_walk: float = 1e-4  # gyro bias random walk [rad/s^2/sqrt(Hz)]
     accel_bias_walk: float = 2e-3  # accelerometer bias random walk [m/s^3/sqrt(Hz)]
-    wind_walk: float = 0.2  # steady horizontal wind random walk [m/s^2/sqrt(Hz)]
-    # turbulence: a first-order Gauss-Markov gust next to the steady wind (ekf docstring)
-    gust_sigma: float = 1.5  # gust std per horizontal axis [m/s] (Dryden light 1.06, moderate 2.12)
-    gust_length_m: float = 200.0  # Dryden length scale; time constant L / Va [m]
+    wind_walk: float = 0.022  # steady horizontal wind random walk [m/s^2/sqrt(Hz)] (EKF3's)
+    # turbulence: a first-order Gauss-Markov gust along body x and y next to the steady wind
+    # (ekf docstring); MIL-F-8785C low altitude: sigma_u = sigma_v, L_u = L_v
+    gust_sigma: float = 1.5  # gust std per axis [m/s] (Dryden light 1.06, moderate 2.12)
+    gust_length_m: float = 200.0  # Dryden length scale L_u = L_v; time constant L / Va [m]
     airspeed_scale_walk: float = 1e-4  # pitot scale random walk [1/s/sqrt(Hz)]
     baro_bias_walk: float = 0.02  # baro offset random walk [m/s/sqrt(Hz)]
     position_walk: float = 0.01  # position random walk [m/s/sqrt(Hz)] (numerical floor)
@@ -60,6 +71,12 @@ class EkfParams:
     gps_position_noise: float = 1.0  # horizontal, floor under the receiver's h_acc [m]
     gps_altitude_noise: float = 2.0  # vertical, floor under v_acc [m]
     gps_velocity_noise: float = 0.3  # per horizontal axis, floor under vel_acc [m/s]
+    # GPS noise grown by the manoeuvre acceleration |a_h|: sigma = hypot(noise, scale |a_h|)
+    # (EKF3's gpsNEVelVarAccScale / gpsPosVarAccScale, 0.05): a GPS-to-IMU time error dt
+    # makes a velocity error a_h dt in a turn, which a tight filter takes for a heading
+    # error (SITL, 56 deg banks: yaw 0.69 -> 0.92 deg without it at the EKF3 IMU noises)
+    gps_velocity_accel_scale_s: float = 0.05  # [s]
+    gps_position_accel_scale_s2: float = 0.05  # [s^2]
     baro_noise: float = 1.0  # [m]
     airspeed_noise: float = 1.0  # [m/s]
     heading_noise: float = math.radians(5.0)  # [rad]
@@ -161,9 +178,55 @@ class EkfParams:
         return cls(**table)
 
 
+def chi2_sf(x: float, dof: int) -> float:
+    """Upper tail ``P(X > x)`` of chi-square with an integer ``dof`` (closed form).
+
+    The regularised upper incomplete gamma ``Q(k/2, x/2)`` has a finite series for integer
+    ``k`` (Abramowitz & Stegun 26.4.4-26.4.5): even ``k``,
+    ``exp(-x/2) sum_{j<k/2} (x/2)^j / j!``; odd ``k``, ``erfc(sqrt(x/2)) +
+    exp(-x/2) sum_{j=1}^{(k-1)/2} (x/2)^(j-1/2) / Gamma(j+1/2)``. Computed on the tail
+    itself (no ``1 - P`` cancellation), so gates like 0.9999 keep full precision.
+    """
+    if x <= 0.0:
+        return 1.0
+    h = 0.5 * x
+    e = math.exp(-h)
+    if dof % 2 == 0:
+        term, total = 1.0, 1.0
+        for j in range(1, dof // 2):
+            term *= h / j
+            total += term
+        return e * total
+    total = math.erfc(math.sqrt(h))
+    term = math.sqrt(h) / math.gamma(1.5)  # (x/2)^(1/2) / Gamma(3/2)
+    for j in range(1, (dof - 1) // 2 + 1):
+        total += e * term
+        term *= h / (j + 0.5)  # Gamma(j + 3/2) = (j + 1/2) Gamma(j + 1/2)
+    return total
+
+
 @lru_cache(maxsize=64)
 def chi2_gate(probability: float, dof: int) -> float:
-    """NIS threshold: the ``probability`` quantile of chi-square with ``dof`` degrees."""
-    from scipy.stats import chi2
+    """NIS threshold: the ``probability`` quantile of chi-square with ``dof`` degrees.
 
-    return float(chi2.ppf(probability, dof))
+    Solved from :func:`chi2_sf` by bisection to machine precision (tested against
+    ``scipy.stats.chi2.ppf``); pure ``math``, so importing the estimator does not load
+    scipy.stats (~40 MB of resident memory for three numbers).
+    """
+    dof = int(dof)
+    if dof < 1 or not 0.0 < probability < 1.0:
+        raise EkfParamsError(f"chi2_gate: need dof >= 1 and 0 < probability < 1, got "
+                             f"{dof}, {probability}")
+    tail = 1.0 - probability
+    lo, hi = 0.0, float(dof) + 10.0
+    while chi2_sf(hi, dof) > tail:
+        hi *= 2.0
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if chi2_sf(mid, dof) > tail:
+            lo = mid
+        else:
+            hi = mid
+        if hi - lo <= 4.0 * math.ulp(hi):
+            break
+    return 0.5 * (lo + hi)
