@@ -22,6 +22,7 @@ __all__ = [
     "ConfigError",
     "ControlConfig",
     "DaemonConfig",
+    "EstimatorConfig",
     "LimitsConfig",
     "LoggingConfig",
     "VehicleConfig",
@@ -95,6 +96,20 @@ class LimitsConfig:
 
 
 @dataclass(frozen=True, slots=True)
+class EstimatorConfig:
+    use_compass: bool = _opt(False, "fuse the compass heading (the IMU message's magnetometer) "
+                             "with mag_declination_deg; off: the compass is not used")
+    mag_declination_deg: float = _opt(0.0, "magnetic declination, east of true north positive "
+                                      "(ArduPilot COMPASS_DEC), used when use_compass is on",
+                                      "deg", -180.0, 180.0)
+
+    @property
+    def mag_declination_rad(self) -> float | None:
+        """The EKF's ``mag_declination_rad``: None (compass not fused) unless ``use_compass``."""
+        return math.radians(self.mag_declination_deg) if self.use_compass else None
+
+
+@dataclass(frozen=True, slots=True)
 class BusConfig:
     enabled: bool = _opt(True, "publish state and take commands on Eclipse Zenoh")
     mode: str = _opt("peer", "zenoh session mode", choices=("peer", "client"))
@@ -118,6 +133,7 @@ class DaemonConfig:
     vehicle: VehicleConfig = field(default_factory=VehicleConfig)
     control: ControlConfig = field(default_factory=ControlConfig)
     limits: LimitsConfig = field(default_factory=LimitsConfig)
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     bus: BusConfig = field(default_factory=BusConfig)
     logging: LoggingConfig = field(default_factory=LoggingConfig)
     source: str = "<defaults>"

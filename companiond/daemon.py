@@ -4,14 +4,27 @@ Theory of operation
 -------------------
 The tasks, each named, all owned by one :class:`asyncio.TaskGroup`::
 
-    telemetry   link samples -> estimator step (per sample), vehicle status, cycle trigger
-    control     on each attitude sample (or on a deadline): gates -> guidance -> envelope
-                -> setpoint to the link; WATCHDOG=1 to systemd from here, so a stuck loop
-                is restarted even when the process is alive
+    telemetry   link samples -> estimator step (per sample), vehicle status; on each
+                ATTITUDE sample the control cycle runs right there, in the same task step:
+                gates -> guidance -> envelope -> setpoint to the link, and only then the
+                setpoint's publication, the watchdog and garbage collection (the slack)
+    deadline    runs the same cycle when no ATTITUDE came for ``cycle_deadline_s``, so a
+                lost link is seen in time; WATCHDOG=1 to systemd comes from the cycle, so a
+                stuck loop is restarted even when the process is alive
     commands    bus commands (engage, disengage, mission, loiter), validated and answered
-    publisher   state, telemetry and health on the bus at 10 Hz (latest wins)
+    publisher   state, telemetry and health on the bus at 10 Hz (latest wins), each round
+                just after a cycle, in its slack, never between a sample and its setpoint
     targets     the guided-targets tier's acknowledged commands, off the control path
     shutdown    waits for SIGTERM / SIGINT / the stop event, then stands down and unwinds
+
+Latency (issue 7: p99 under 2 ms from the ATTITUDE sample's arrival to the setpoint's
+``sendto``): the cycle is not a separate task woken by the sample, since that hop costs an
+event-loop round and whatever else is ready in it (measured p99 1-1.5 ms at 25 Hz).
+Python's collector is the other tail: a full collection of the ~80 000 objects numpy,
+scipy, pymavlink and zenoh leave behind takes 60-120 ms on this machine. With
+``manage_gc`` (``companiond run``), :class:`SlackCollector` collects once at start-up,
+freezes the survivors (``gc.freeze``) and runs the young collections after a setpoint has
+left instead of at an arbitrary allocation inside a cycle.
 
 The control chain itself (:mod:`companiond.onboard`) is pure and is the same one the
 closed-loop proofs and ``replay`` run. Time: the vehicle's clock (``time_s`` of samples)
@@ -28,8 +41,9 @@ the configured safe mode.
 from __future__ import annotations
 
 import asyncio
+import bisect
 import contextlib
-import itertools
+import gc
 import json
 import logging
 import math
@@ -40,6 +54,7 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
+from itertools import accumulate
 from pathlib import Path
 from typing import Any
 
@@ -62,7 +77,7 @@ from companiond.guidance.mission import (
     validate_mission,
 )
 from companiond.model.airframe import load_airframe
-from companiond.model.frames import ned_from_geodetic
+from companiond.model.frames import geodetic_from_ned, ned_from_geodetic
 from companiond.notify import Notifier, watchdog_interval_s
 from companiond.onboard import GuidanceOutput, StackState, guidance_step, nav_from_estimate
 from companiond.safety import (
@@ -75,7 +90,9 @@ from companiond.safety import (
     transition,
 )
 
-__all__ = ["Daemon", "DaemonEvent", "default_mission", "rotate_tlogs", "run_daemon", "tlog_path"]
+__all__ = ["DESIGN_AIRSPEED_M_S", "Daemon", "DaemonEvent", "LatencyStats", "SlackCollector",
+           "default_mission", "design_gains_isolated", "frame_change", "rotate_tlogs",
+           "run_daemon", "tlog_path"]
 
 log = logging.getLogger("companiond.daemon")
 
@@ -90,8 +107,140 @@ TARGET_COURSE_STEP_RAD = math.radians(3.0)
 TARGET_ALTITUDE_STEP_M = 2.0
 TARGET_AIRSPEED_STEP_M_S = 0.5
 TARGET_REFRESH_S = 2.0
+#: The airspeed the outer loops' gains are designed at (the default mission's) [m/s].
+DESIGN_AIRSPEED_M_S = 22.0
+#: Longest the gains' design may take in its child interpreter (trim and linearisation) [s].
+GAINS_DESIGN_TIMEOUT_S = 60.0
 #: Cycles in the published latency percentiles (the last 20 s at 25 Hz).
 LATENCY_WINDOW = 500
+#: Latencies kept one by one (a ring: 5.5 min at 25 Hz, 64 KiB); the whole run's
+#: percentiles come from :class:`LatencyStats`' histogram, whatever the run's length.
+LATENCY_RING = 8192
+#: Automatic gen-0 collection threshold while :class:`SlackCollector` runs the young
+#: collections itself (a backstop against an allocation burst between two cycles).
+GC_BACKSTOP_THRESHOLD = 50_000
+
+
+class LatencyStats:
+    """Cycle latencies [s] in fixed memory: the last ``capacity`` exactly, and all of them
+    (since start or :meth:`clear`) in a log-spaced histogram.
+
+    The histogram has ``BINS_PER_DECADE`` bins per decade from 1 us to 10 s (a bin is 2.3 %
+    wide), so whole-run quantiles are within 1.2 % of the exact ones at any run length, in
+    6 KiB. ``numpy.asarray(stats)`` gives the ring, oldest first (``len(stats)`` values).
+    """
+
+    BINS_PER_DECADE = 100
+    LOW_S = 1e-6
+    DECADES = 7
+
+    def __init__(self, capacity: int = LATENCY_RING) -> None:
+        self._ring = np.zeros(capacity)
+        self._bins = [0] * (self.BINS_PER_DECADE * self.DECADES + 2)  # + under, over
+        self.count = 0
+        self.max_s = -math.inf
+
+    def append(self, latency_s: float) -> None:
+        """One cycle's latency: O(1), no allocation beyond a float."""
+        self._ring[self.count % self._ring.size] = latency_s
+        self.count += 1
+        if latency_s > self.max_s:
+            self.max_s = latency_s
+        if latency_s >= self.LOW_S:  # NaN and values under 1 us go to the first bin
+            index = 1 + int(math.log10(latency_s / self.LOW_S) * self.BINS_PER_DECADE)
+            self._bins[min(index, len(self._bins) - 1)] += 1
+        else:
+            self._bins[0] += 1
+
+    def extend(self, values) -> None:
+        for v in values:
+            self.append(float(v))
+
+    def clear(self) -> None:
+        self._bins = [0] * len(self._bins)
+        self.count = 0
+        self.max_s = -math.inf
+
+    def __len__(self) -> int:
+        return min(self.count, self._ring.size)
+
+    def recent(self, n: int) -> np.ndarray:
+        """The last ``n`` latencies (fewer if there are not as many), oldest first [s]."""
+        n = min(n, len(self))
+        end = self.count % self._ring.size
+        if n <= end:
+            return self._ring[end - n:end].copy()
+        return np.concatenate([self._ring[self._ring.size - (n - end):], self._ring[:end]])
+
+    def __array__(self, dtype=None, copy=None) -> np.ndarray:
+        values = self.recent(len(self))
+        return values if dtype is None else values.astype(dtype)
+
+    def quantiles(self, qs) -> list[float]:
+        """Whole-run quantiles [s] (nearest rank, at the bin's geometric centre; ``q = 1``
+        is the exact maximum); NaN before the first value."""
+        if self.count == 0:
+            return [math.nan for _ in qs]
+        cumulative = list(accumulate(self._bins))
+        out = []
+        for q in qs:
+            if q >= 1.0:
+                out.append(self.max_s)
+                continue
+            rank = max(1, math.ceil(q * self.count))
+            index = bisect.bisect_left(cumulative, rank)
+            if index == 0:
+                out.append(min(self.LOW_S, self.max_s))
+                continue
+            centre = self.LOW_S * 10.0 ** ((index - 0.5) / self.BINS_PER_DECADE)
+            out.append(min(centre, self.max_s))
+        return out
+
+
+class SlackCollector:
+    """Python's garbage collector for a soft-real-time loop: one full collection and
+    ``gc.freeze()`` at start-up (what was built while starting lives for the whole run;
+    the full collections that follow scan only what came after), and the young
+    collections run by :meth:`collect` in the loop's slack, right after a setpoint left,
+    rather than automatically at whichever allocation crosses the threshold, possibly in
+    the middle of a cycle.
+
+    The automatic collector stays on with a gen-0 threshold of
+    :data:`GC_BACKSTOP_THRESHOLD`; :meth:`collect` applies CPython's own thresholds
+    (``gc.get_threshold()`` at :meth:`start`, 700/10/10 by default). :meth:`stop` restores
+    them and unfreezes. Process-wide: one at a time.
+    """
+
+    def __init__(self) -> None:
+        self._thresholds: tuple[int, int, int] | None = None
+
+    def start(self) -> None:
+        self._thresholds = gc.get_threshold()
+        gc.collect()
+        gc.freeze()
+        gc.set_threshold(max(GC_BACKSTOP_THRESHOLD, self._thresholds[0]),
+                         *self._thresholds[1:])
+
+    def collect(self) -> int:
+        """Run the collection CPython would have run by now, if any; its generation or -1."""
+        if self._thresholds is None:
+            return -1
+        t0, t1, t2 = self._thresholds
+        c0, c1, c2 = gc.get_count()
+        if c0 <= t0:
+            return -1
+        generation = 0
+        if c1 + 1 > t1:
+            generation = 2 if c2 + 1 > t2 else 1
+        gc.collect(generation)
+        return generation
+
+    def stop(self) -> None:
+        if self._thresholds is not None:
+            gc.set_threshold(*self._thresholds)
+            gc.unfreeze()
+            self._thresholds = None
+
 
 #: Streams asked of the vehicle {message: Hz}; the link caps them at ArduPilot's limit.
 def requested_streams(config: DaemonConfig) -> dict[str, float]:
@@ -152,6 +301,69 @@ def default_mission(home: Home, start_ned=(0.0, 0.0), course_rad: float = 0.0,
     }, source="<default mission>")
 
 
+def frame_change(ref: tuple[float, float, float], home: Home) -> tuple[np.ndarray, np.ndarray]:
+    """The map ``p_home = A @ p_ref + b`` [m] between the NED frames about two points.
+
+    Both frames are affine maps of ECEF, so the map between them is affine and exact (no
+    flat-earth approximation); it is read off :func:`ned_from_geodetic` of
+    :func:`geodetic_from_ned` at four points (those conversions' own accuracy, well under
+    a millimetre), once per pair of origins. The control cycle then moves the EKF's
+    position into the mission's frame with a 3 x 3 product instead of a geodetic round trip.
+
+    Parameters
+    ----------
+    ref : (lat [deg], lon [deg], alt [m]) of the origin of ``p_ref`` (the EKF's).
+    home : the origin of ``p_home``.
+    """
+    step = 1000.0  # [m]: conditioning of the differences
+    basis = np.array([[0.0, 0.0, 0.0], [step, 0.0, 0.0], [0.0, step, 0.0], [0.0, 0.0, step]])
+    lat, lon, alt = geodetic_from_ned(basis, *ref)
+    q = ned_from_geodetic(lat, lon, alt, home.lat_deg, home.lon_deg, home.alt_amsl_m)
+    return ((q[1:] - q[0]) / step).T.copy(), q[0].copy()
+
+
+_GAINS_CHILD = """\
+import dataclasses, json, sys
+from companiond.control.gains import gains_from_airframe
+from companiond.model.airframe import load_airframe
+gains = gains_from_airframe(load_airframe(sys.argv[1]), float(sys.argv[2]))
+print(json.dumps(dataclasses.asdict(gains)))
+"""
+
+
+async def design_gains_isolated(airframe: str, airspeed_m_s: float = DESIGN_AIRSPEED_M_S,
+                                timeout_s: float = GAINS_DESIGN_TIMEOUT_S) -> ControlGains:
+    """:func:`~companiond.control.gains.gains_from_airframe` in a short-lived child
+    interpreter: the same gains, but the trim's solver (scipy.optimize with scipy.sparse,
+    scipy.spatial and scipy.fft: 16 MB resident, 0.3 s) never enters the daemon's
+    long-running process. ``companiond run`` does this while its link and bus open.
+
+    Raises
+    ------
+    RuntimeError
+        The child failed (its last line of stderr) or took longer than ``timeout_s``.
+    """
+    proc = await asyncio.create_subprocess_exec(
+        sys.executable, "-c", _GAINS_CHILD, airframe, repr(float(airspeed_m_s)),
+        stdin=asyncio.subprocess.DEVNULL, stdout=asyncio.subprocess.PIPE,
+        stderr=asyncio.subprocess.PIPE)
+    try:
+        async with asyncio.timeout(timeout_s):
+            out, err = await proc.communicate()
+    except (TimeoutError, asyncio.CancelledError) as exc:  # no orphan left behind
+        with contextlib.suppress(ProcessLookupError):
+            proc.kill()
+        await proc.wait()
+        if isinstance(exc, asyncio.CancelledError):
+            raise
+        raise RuntimeError(f"vehicle.airframe {airframe}: designing the gains took over "
+                           f"{timeout_s:g} s") from None
+    if proc.returncode != 0:
+        last = (err.decode(errors="replace").strip().splitlines() or ["(no output)"])[-1]
+        raise RuntimeError(f"vehicle.airframe {airframe}: designing the gains failed: {last}")
+    return ControlGains(**json.loads(out))
+
+
 def tlog_path(data_dir: str | Path, now: datetime | None = None) -> Path:
     """Where this flight's tlog goes: ``DATA_DIR/flight-YYYYmmddTHHMMSSZ.tlog``."""
     now = now or datetime.now(UTC)
@@ -193,13 +405,20 @@ class Daemon:
     link : an open :class:`hal.ports.VehicleLink` (the daemon does not own it).
     bus : an open :class:`companiond.bus.Bus` or None.
     clock : the monotonic clock the link uses too [s].
-    on_cycle : called with each cycle's record (the demo scores the flight with it).
+    on_cycle : called with each cycle's record (the demo scores the flight with it), after
+        the setpoint was sent.
+    manage_gc : run Python's garbage collector in the control loop's slack while running
+        (:class:`SlackCollector`; process-wide, so ``companiond run`` sets it, not tests).
+    control_gains : the outer loops' gains; None designs them here, from the airframe at
+        :data:`DESIGN_AIRSPEED_M_S` (``companiond run`` has them designed in a child
+        process, :func:`design_gains_isolated`, to keep the trim's solver out of memory).
     """
 
     def __init__(self, config: DaemonConfig, link, *, bus=None, notifier: Notifier | None = None,
                  clock: Callable[[], float] = time.monotonic,
                  on_cycle: Callable[[dict[str, Any]], None] | None = None,
-                 mission: Mission | None = None) -> None:
+                 mission: Mission | None = None, manage_gc: bool = False,
+                 control_gains: ControlGains | None = None) -> None:
         self.config = config
         self.link = link
         self.bus = bus
@@ -207,9 +426,10 @@ class Daemon:
         self.clock = clock
         self.on_cycle = on_cycle
         self.airframe = load_airframe(config.vehicle.airframe)
-        self.control_gains: ControlGains = gains_from_airframe(self.airframe, 22.0)
+        self.control_gains: ControlGains = control_gains or gains_from_airframe(
+            self.airframe, DESIGN_AIRSPEED_M_S)
         self.guidance_gains = GuidanceGains()
-        self.ekf_params = EkfParams()
+        self.ekf_params = EkfParams(mag_declination_rad=config.estimator.mag_declination_rad)
         self.mission_limits = MissionLimits(
             min_altitude_m=max(config.limits.min_altitude_m, 1.0),
             max_altitude_m=config.limits.max_altitude_m,
@@ -232,11 +452,18 @@ class Daemon:
         self.targets_outstanding = False
         self.setpoints_sent = 0
         self.last_wind_ne = (math.nan, math.nan)  # the estimate the last cycle used [m/s]
-        self.latency_s: deque[float] = deque(maxlen=20000)
+        #: sample received -> setpoint written [s]: the last LATENCY_RING and the whole run
+        self.latency = LatencyStats()
         self.cycles = 0
         self.ready_sent = False
-        self._trigger = asyncio.Event()
-        self._trigger_rx_s: float | None = None
+        self.gc = SlackCollector() if manage_gc else None
+        self._trigger_rx_s: float | None = None  # the ATTITUDE waiting for its cycle
+        self._last_trigger_vehicle_s = -math.inf
+        self._in_cycle = False
+        self._last_cycle_loop_s = -math.inf  # event-loop clock of the last cycle's end [s]
+        self._cycle_done = asyncio.Event()
+        self._record: dict[str, Any] | None = None  # the last cycle's, for on_cycle
+        self._frame_change: tuple[tuple, np.ndarray, np.ndarray] | None = None  # key, A, b
         self._last_cycle_vehicle_s: float | None = None
         self._last_watchdog_s = -math.inf
         self._watchdog_period_s = watchdog_interval_s()
@@ -248,15 +475,40 @@ class Daemon:
 
     # ---------------------------------------------------------------- the pure-ish steps
 
-    def status(self, now_s: float, est=None) -> VehicleStatus:
-        """The gates' view of the vehicle and of our estimate (``est``, or the current), now."""
+    @property
+    def latency_s(self) -> LatencyStats:
+        """:attr:`latency` (``numpy.asarray`` of it: the last :data:`LATENCY_RING` values)."""
+        return self.latency
+
+    def _about_home(self, est, state: EstimatorState | None = None) -> np.ndarray | None:
+        """The estimate's position about the vehicle's home [m, NED], or None.
+
+        ``state``: the estimator state ``est`` was made of; its NED position then goes
+        through :func:`frame_change` (cached per EKF origin and home) rather than through
+        ``est``'s latitude and longitude (the same point, ~30 times cheaper)."""
+        home = self.vehicle.home
+        if home is None or not math.isfinite(est.lat_deg):
+            return None
+        if state is not None and state.x is not None:
+            key = (state.ref_lat_deg, state.ref_lon_deg, state.ref_alt_m, home)
+            if self._frame_change is None or self._frame_change[0] != key:
+                self._frame_change = (key, *frame_change(key[:3], home))
+            _, A, b = self._frame_change
+            return A @ est.p_ned + b
+        return ned_from_geodetic(est.lat_deg, est.lon_deg, est.alt_m, home.lat_deg,
+                                 home.lon_deg, home.alt_amsl_m)
+
+    def status(self, now_s: float, est=None, p_home: np.ndarray | None = None) -> VehicleStatus:
+        """The gates' view of the vehicle and of our estimate (``est``, or the current), now.
+
+        ``p_home``: :meth:`_about_home` of ``est`` when the caller has it (one conversion a
+        cycle, shared with guidance)."""
         est = estimate(self.estimator) if est is None else est
         hb_age = math.inf if self.vehicle.heartbeat_rx_s is None else now_s - self.vehicle.heartbeat_rx_s
         height = math.nan
         distance = math.nan
-        if self.vehicle.home is not None and math.isfinite(est.lat_deg):
-            p = ned_from_geodetic(est.lat_deg, est.lon_deg, est.alt_m, self.vehicle.home.lat_deg,
-                                  self.vehicle.home.lon_deg, self.vehicle.home.alt_amsl_m)
+        p = self._about_home(est) if p_home is None else p_home
+        if p is not None:
             # height as ArduPilot means it (and as nav_from_estimate flies it): alt - home alt
             height = est.alt_m - self.vehicle.home.alt_amsl_m
             distance = math.hypot(p[0], p[1])
@@ -345,11 +597,15 @@ class Daemon:
             return f"mission rejected: {exc}"
         return None
 
-    def _nav(self, est=None):
+    def _nav(self, est=None, p_home: np.ndarray | None = None):
+        """Guidance's view of ``est`` (or the current estimate) in the mission's frame;
+        ``p_home`` (about the vehicle's home) is reused when the mission's home is it."""
         if self.plan is None:
             return None
-        return nav_from_estimate(estimate(self.estimator) if est is None else est,
-                                 self.plan.mission.home, self._measured_airspeed())
+        home = self.plan.mission.home
+        return nav_from_estimate(estimate(self.estimator) if est is None else est, home,
+                                 self._measured_airspeed(),
+                                 p_home if home == self.vehicle.home else None)
 
     def _measured_airspeed(self) -> float | None:
         """The pitot's reading for the outer loops, unless the EKF has found the pitot dead."""
@@ -390,7 +646,6 @@ class Daemon:
         self.estimator = estimator_step(self.estimator, sample, self.ekf_params)
         if kind == "Attitude":
             self._trigger_rx_s = sample.received_s
-            self._trigger.set()
 
     def _on_heartbeat(self, hb) -> None:
         self.vehicle.heartbeat_rx_s = hb.received_s
@@ -419,8 +674,10 @@ class Daemon:
         """Gates, guidance, envelope: the setpoint to send this cycle, or None."""
         self.cycles += 1
         timeout = self.config.vehicle.heartbeat_timeout_s
-        est = estimate(self.estimator)  # once per cycle: the gates and guidance see the same
-        status = self.status(now_s, est)
+        state = self.estimator
+        est = estimate(state)  # once per cycle: the gates and guidance see the same
+        p_home = self._about_home(est, state)  # and one frame change for both
+        status = self.status(now_s, est, p_home)
         if self.engagement is not Engagement.DISCONNECTED and status.heartbeat_age_s > timeout:
             self._transition(EngagementEvent.LINK_LOST,
                              f"no vehicle heartbeat for {status.heartbeat_age_s:.1f} s", kind="link")
@@ -435,7 +692,7 @@ class Daemon:
         if self.engagement is not Engagement.ENGAGED:
             return None
         reason = stand_down_reason(status, self.config.limits, timeout)
-        nav = self._nav(est)
+        nav = self._nav(est, p_home)
         if reason is None and nav is None:
             reason = "estimate not usable"
         if reason is not None:
@@ -459,10 +716,11 @@ class Daemon:
         self.last_output = output
         self.last_setpoint = result.setpoint
         self.last_wind_ne = (float(nav.wind_ned[0]), float(nav.wind_ned[1]))
-        if self.on_cycle is not None:
-            self.on_cycle({"time_s": nav.time_s, "p_ned": nav.p_ned, "output": output,
-                           "setpoint": result.setpoint, "waypoint": self.stack.manager.waypoint_index,
-                           "mode": self.stack.manager.mode.value, "clipped": result.clipped})
+        if self.on_cycle is not None:  # handed over after the setpoint left (_control)
+            self._record = {"time_s": nav.time_s, "p_ned": nav.p_ned, "output": output,
+                            "setpoint": result.setpoint,
+                            "waypoint": self.stack.manager.waypoint_index,
+                            "mode": self.stack.manager.mode.value, "clipped": result.clipped}
         return result.setpoint
 
     # ---------------------------------------------------------------- guided-targets tier
@@ -481,7 +739,7 @@ class Daemon:
             self._queue_target(("targets", command))
         self.setpoints_sent += 1
         if trigger_rx_s is not None:
-            self.latency_s.append(self.clock() - trigger_rx_s)
+            self.latency.append(self.clock() - trigger_rx_s)
 
     async def _targets_task(self) -> None:
         from hal import commands as cmds
@@ -579,9 +837,9 @@ class Daemon:
     def snapshot(self) -> dict[str, dict[str, Any]]:
         """The bus publications, now."""
         est = estimate(self.estimator)
-        # the recent window only: the whole history at 10 Hz would stall the loop
-        lat = np.fromiter(itertools.islice(reversed(self.latency_s), LATENCY_WINDOW), float)
+        lat = self.latency.recent(LATENCY_WINDOW)  # what the last 20 s were like
         p50, p99, top = np.quantile(lat, [0.5, 0.99, 1.0]) * 1e3 if lat.size else [math.nan] * 3
+        run50, run99 = (q * 1e3 for q in self.latency.quantiles((0.5, 0.99)))
         stats = self.link.statistics()
         return {
             "state": {"time_s": est.time_s, "lat_deg": est.lat_deg, "lon_deg": est.lon_deg,
@@ -597,61 +855,92 @@ class Daemon:
                        "last_event": self.events[-1].as_dict() if self.events else None},
             "latency": {"cycles": self.cycles, "setpoints": self.setpoints_sent,
                         "window": int(lat.size), "p50_ms": float(p50), "p99_ms": float(p99),
-                        "max_ms": float(top)},
+                        "max_ms": float(top), "run_p50_ms": run50, "run_p99_ms": run99,
+                        "run_max_ms": self.latency.max_s * 1e3},
         }
 
     async def _publisher_task(self) -> None:
+        loop = asyncio.get_running_loop()
+        due_s = loop.time()
         while True:
-            await asyncio.sleep(PUBLISH_PERIOD_S)
+            due_s = max(due_s + PUBLISH_PERIOD_S, loop.time() - PUBLISH_PERIOD_S)  # no bursts
+            await asyncio.sleep(due_s - loop.time())
+            # In the slack right after the next cycle (at most a deadline away: a cycle
+            # runs at least that often), so the ~1 ms of encoding and zenoh puts never
+            # lies between an ATTITUDE's arrival and its setpoint.
+            self._cycle_done.clear()
+            with contextlib.suppress(TimeoutError):
+                async with asyncio.timeout(self.config.control.cycle_deadline_s):
+                    await self._cycle_done.wait()
             for name, payload in self.snapshot().items():
                 self.bus.publish(name, _finite_json(payload))
 
     # ---------------------------------------------------------------- the tasks
 
     async def _telemetry_task(self) -> None:
+        period = 1.0 / self.config.control.rate_hz
         async for sample in self.link.samples():
             self.on_sample(sample)
-            if self._trigger.is_set():
-                # Let the control cycle answer this ATTITUDE before the rest of the burst is
-                # folded in: the setpoint leaves ~1 estimator step after its trigger
-                # instead of after every sample the vehicle sent in the same tick.
-                await asyncio.sleep(0)
-
-    async def _control_task(self) -> None:
-        period = 1.0 / self.config.control.rate_hz
-        deadline = self.config.control.cycle_deadline_s
-        last_vehicle_s = -math.inf
-        while True:
-            try:
-                async with asyncio.timeout(deadline):
-                    await self._trigger.wait()
-            except TimeoutError:
-                pass  # no telemetry: run the gates anyway, so a lost link is seen in time
-            self._trigger.clear()
             rx = self._trigger_rx_s
+            if rx is None:
+                continue
             self._trigger_rx_s = None
-            if rx is not None and self.vehicle.time_s - last_vehicle_s < 0.8 * period:
+            if self.vehicle.time_s - self._last_trigger_vehicle_s < 0.8 * period:
                 continue  # telemetry faster than the control rate: skip this one
-            if rx is not None:
-                last_vehicle_s = self.vehicle.time_s
+            if self._in_cycle:
+                continue  # the deadline's cycle is (stuck) in its I/O: never two at once
+            self._last_trigger_vehicle_s = self.vehicle.time_s
+            # The cycle answers this ATTITUDE here, before the rest of the burst is folded
+            # in, without a hop through the event loop to another task.
+            await self._control(rx)
+
+    async def _deadline_task(self) -> None:
+        loop = asyncio.get_running_loop()
+        deadline = self.config.control.cycle_deadline_s
+        while True:
+            wait = self._last_cycle_loop_s + deadline - loop.time()
+            if wait > 0:
+                await asyncio.sleep(wait)
+                continue
+            if self._in_cycle:  # a cycle is stuck in its I/O: no second one, no watchdog
+                await asyncio.sleep(deadline)
+                continue
+            # no telemetry: run the gates anyway, so a lost link is seen in time
+            await self._control(None)
+
+    async def _control(self, trigger_rx_s: float | None) -> None:
+        """One control cycle: the setpoint first, then what may wait (the slack)."""
+        self._in_cycle = True
+        try:
             setpoint = self.cycle(self.clock())
             if setpoint is not None:
-                await self._send(setpoint, rx)
-                if self.bus is not None:
-                    self.bus.publish("setpoint", {"time_s": self.vehicle.time_s,
-                                                  "roll_rad": setpoint.roll_rad,
-                                                  "pitch_rad": setpoint.pitch_rad,
-                                                  "thrust": setpoint.thrust})
-            now = self.clock()
-            if self._watchdog_period_s is not None and now - self._last_watchdog_s \
-                    >= self._watchdog_period_s:
-                self.notifier.watchdog()
-                self._last_watchdog_s = now
+                await self._send(setpoint, trigger_rx_s)
+        finally:
+            self._in_cycle = False
+            self._last_cycle_loop_s = asyncio.get_running_loop().time()
+        if setpoint is not None:
+            if self.bus is not None:
+                self.bus.publish("setpoint", {"time_s": self.vehicle.time_s,
+                                              "roll_rad": setpoint.roll_rad,
+                                              "pitch_rad": setpoint.pitch_rad,
+                                              "thrust": setpoint.thrust})
+            if self._record is not None:
+                record, self._record = self._record, None
+                self.on_cycle(record)
+        now = self.clock()
+        if self._watchdog_period_s is not None and now - self._last_watchdog_s \
+                >= self._watchdog_period_s:
+            self.notifier.watchdog()
+            self._last_watchdog_s = now
+        if self.gc is not None:
+            self.gc.collect()
+        self._cycle_done.set()
 
     @property
     def cycle_pending(self) -> bool:
-        """A telemetry sample is waiting for the control cycle (the demo's lockstep reads it)."""
-        return self._trigger.is_set()
+        """A telemetry sample is waiting for its control cycle, or the cycle is running (the
+        demo's lockstep reads it)."""
+        return self._trigger_rx_s is not None or self._in_cycle
 
     def stop(self, reason: str) -> None:
         """Ask the daemon to shut down (signal handlers and tests call this)."""
@@ -676,10 +965,12 @@ class Daemon:
         """Run until stopped; the reason it stopped."""
         with contextlib.suppress(Exception):
             await self.link.request_streams(requested_streams(self.config))
+        if self.gc is not None:
+            self.gc.start()  # start-up is over: what it built lives for the whole run
         try:
             async with asyncio.TaskGroup() as tg:
                 tg.create_task(self._telemetry_task(), name="telemetry")
-                tg.create_task(self._control_task(), name="control")
+                tg.create_task(self._deadline_task(), name="deadline")
                 tg.create_task(self._targets_task(), name="targets")
                 tg.create_task(self._shutdown_task(), name="shutdown")
                 if self.bus is not None:
@@ -687,7 +978,18 @@ class Daemon:
                     tg.create_task(self._publisher_task(), name="publisher")
         except* _Shutdown:
             pass
+        finally:
+            if self.gc is not None:
+                self.gc.stop()
         return self.exit_reason
+
+
+async def _reap(task: asyncio.Task) -> None:
+    """Cancel ``task`` if it still runs, and wait for it to finish."""
+    if not task.done():
+        task.cancel()
+    with contextlib.suppress(asyncio.CancelledError, RuntimeError):
+        await task
 
 
 class _Shutdown(Exception):  # noqa: N818 - control flow, not an error
@@ -747,6 +1049,9 @@ async def run_daemon(config: DaemonConfig, *, clock: Callable[[], float] = time.
                              tlog_path=str(tlog),
                              heartbeat_timeout_s=config.vehicle.heartbeat_timeout_s)
     async with contextlib.AsyncExitStack() as stack:
+        gains = asyncio.create_task(design_gains_isolated(config.vehicle.airframe),
+                                    name="gains-design")
+        stack.push_async_callback(_reap, gains)  # a link or bus that fails: no orphan child
         link = await stack.enter_async_context(open_link(config.vehicle.link, link_config,
                                                          clock=clock))
         bus = None
@@ -754,7 +1059,8 @@ async def run_daemon(config: DaemonConfig, *, clock: Callable[[], float] = time.
             from companiond.bus import Bus
 
             bus = await stack.enter_async_context(Bus(config.bus, config.vehicle.name))
-        daemon = Daemon(config, link, bus=bus, notifier=Notifier(), clock=clock)
+        daemon = Daemon(config, link, bus=bus, notifier=Notifier(), clock=clock, manage_gc=True,
+                        control_gains=await gains)
         log.info(f"companiond running: link {config.vehicle.link}, tlog {tlog}",
                  extra={"fields": {"tlog": str(tlog)}})
         if install_signal_handlers:

@@ -34,6 +34,10 @@ def test_example_config_in_repository_is_current(tmp_path):
         ("[vehicle]\nheartbeat_timeout_s = 0", "vehicle.heartbeat_timeout_s"),
         ("mystery = 1", "mystery"),
         ("[limits]\nmin_throttle = 0.9\nmax_throttle = 0.1", "limits.min_throttle"),
+        ("[estimator]\nmag_declination_deg = 190", "estimator.mag_declination_deg"),
+        ("[estimator]\nmag_declination_deg = '12E'", "estimator.mag_declination_deg"),
+        ("[estimator]\nuse_compass = 'yes'", "estimator.use_compass"),
+        ("[estimator]\ndeclination = 12", "estimator.declination"),
     ],
 )
 def test_bad_values_name_the_key(text, key):
@@ -62,3 +66,25 @@ def test_a_valid_override_is_taken(tmp_path):
     assert config.control.autostart is True
     assert config.bus.enabled is False
     assert config.limits == DaemonConfig().limits
+
+
+def test_the_magnetic_declination_reaches_the_ekf_in_radians(tmp_path):
+    from companiond.daemon import Daemon
+
+    class NoLink:
+        pass
+
+    # default: the compass is not fused (no declination known), as EkfParams' default
+    assert Daemon(DaemonConfig(), NoLink()).ekf_params.mag_declination_rad is None
+    path = tmp_path / "c.toml"
+    path.write_text("[estimator]\nuse_compass = true\nmag_declination_deg = -12.25\n")
+    config = load_config(path)
+    assert config.estimator.mag_declination_deg == -12.25
+    ekf = Daemon(config, NoLink()).ekf_params
+    assert ekf.mag_declination_rad == pytest.approx(-0.21380283336930536, abs=1e-15)
+    assert ekf.use_magnetometer
+    # on the edge of the range, and off again: the value alone does not switch the compass on
+    assert parse_config({"estimator": {"use_compass": True, "mag_declination_deg": 180}}) \
+        .estimator.mag_declination_rad == pytest.approx(3.141592653589793)
+    assert parse_config({"estimator": {"mag_declination_deg": 5}}) \
+        .estimator.mag_declination_rad is None

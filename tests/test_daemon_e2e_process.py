@@ -119,6 +119,7 @@ def test_sigterm_mid_flight_exits_cleanly_with_ready_watchdog_and_a_readable_tlo
                 assert (await gcs.command(cmds.set_mode("GUIDED"))).result == 0
                 await until(lambda: logged("-> engaged"), 20.0, "autostart to engage")
                 await asyncio.sleep(2.0)  # 4 s of flight under the daemon's control
+                maps = Path(f"/proc/{proc.pid}/maps").read_text()
                 proc.send_signal(signal.SIGTERM)
                 t_term, unix_term = time.monotonic(), time.time()
                 async with asyncio.timeout(5.0):
@@ -129,10 +130,10 @@ def test_sigterm_mid_flight_exits_cleanly_with_ready_watchdog_and_a_readable_tlo
             watcher.cancel()
         bridge.close()
         out = (await proc.stdout.read()).decode()
-        return proc.returncode, exit_s, unix_term, out, lines
+        return proc.returncode, exit_s, unix_term, out, lines, maps
 
     try:
-        code, exit_s, unix_term, out, lines = async_run(scenario(), timeout_s=90)
+        code, exit_s, unix_term, out, lines, maps = async_run(scenario(), timeout_s=90)
         watchdogs = notify.times("WATCHDOG=1")
         assert notify.times("STOPPING=1")
     finally:
@@ -140,6 +141,10 @@ def test_sigterm_mid_flight_exits_cleanly_with_ready_watchdog_and_a_readable_tlo
     assert code == 0 and "stopped: SIGTERM" in out, (code, out, lines[-5:])
     print(f"\nSIGTERM -> exit in {exit_s:.2f} s; {len(watchdogs)} WATCHDOG=1")
     assert exit_s < 2.0, f"SIGTERM took {exit_s:.2f} s"
+    # flying loaded none of the libraries the daemon has no use for: the trim's solver ran
+    # in a child process at start-up (design_gains_isolated), plotting is the demo's
+    for unwanted in ("scipy/optimize/", "matplotlib/", "jsbsim"):
+        assert unwanted not in maps, f"companiond run mapped {unwanted}"
     assert len(notify.times("READY=1")) == 1
     gaps = [b - a for a, b in itertools.pairwise(watchdogs)]
     assert len(watchdogs) >= 5 and max(gaps) < 1.0, gaps  # every WATCHDOG_USEC / 2
@@ -199,11 +204,14 @@ def test_watchdog_stops_when_the_control_loop_stalls(tmp_path, async_run, monkey
             assert (await rig.engage())["ok"]
             await asyncio.sleep(0.3)  # the loop is stuck in its first engaged cycle
             stalled_at = time.monotonic()
-            samples = d.estimator.counts.get("imu:accepted", 0)
+            published, cycles = d.bus.published, d.cycles
             await asyncio.sleep(0.8)
             pings = [t for t in notify.times("WATCHDOG=1") if t > stalled_at]
             assert pings == [], f"{len(pings)} watchdog pings from a stalled loop"
-            assert d.estimator.counts.get("imu:accepted", 0) > samples  # the rest lives on
+            # the cycle runs in the telemetry task, so samples wait with it, and the
+            # deadline timer does not start a second cycle beside the stuck one ...
+            assert d.cycles == cycles and d.cycle_pending
+            assert d.bus.published > published  # ... while the rest lives on
             d._send = send
             release.set()
             await asyncio.sleep(0.5)
