@@ -2,7 +2,7 @@
 
 Run::
 
-    /opt/venv/bin/python benchmarks/bench_diagnose_real.py [--only uavart|alfa] [--out DIR]
+    /opt/venv/bin/python benchmarks/bench_diagnose_real.py [--only uavart|alfa|sitl|jsbsim] [--out DIR]
 
 What it prints
 --------------
@@ -25,6 +25,11 @@ ALFA (Carbon-Z T-28): ``diagnose`` on every flight against the Aerosonde and wit
 evidence, and a check that no significant finding lies outside the catalog's plausibility
 bounds (absurd = a claimed parameter outside ``catalog_for`` bounds, or a claimed wind
 above 15 m/s for this 1.4 m, ~18 m/s aircraft).
+
+ArduPlane SITL (../shared/data/sitl/arduplane-guided-wind4, SIM_Plane physics) and the JSBSim
+c172p flight of tests/test_diagnose_jsbsim.py: the second part of each flight against the
+nominal airframe and identified on the first part (issue 10), per channel the residual in
+physical units beside the noise level it is weighed against.
 
 Every diagnosis is a subprocess of the public command line (``companiond diagnose``), so
 this measures exactly what a user gets.
@@ -247,9 +252,89 @@ def run_alfa(out: Path) -> None:
             print(f"   absurd claimed findings: {bad if bad else 'none'}")
 
 
+SITL = Path("/work/shared/data/sitl/arduplane-guided-wind4/flight.tlog")
+if not SITL.exists():
+    SITL = REPO.parent / "shared" / "data" / "sitl" / "arduplane-guided-wind4" / "flight.tlog"
+SITL_SPLIT_S = 150.0
+
+
+def channel_table(doc: dict) -> list[str]:
+    """Per channel: cost/noise before -> after findings, RMS residual [SI] before -> after,
+    and the noise level the residual is weighed against (estimated from the data; floored)."""
+    m = doc.get("method", {})
+    rows = []
+    for c in m.get("channels", []):
+        rb, ra = m.get("residual_rms_before", {}).get(c), m.get("residual_rms_after", {}).get(c)
+        ne, nu = m.get("noise_estimated", {}).get(c), m.get("noise_used", {}).get(c)
+        if rb is None or ra is None or not nu:
+            continue
+        rows.append(f"     {c:5s} rms {rb:9.4g} -> {ra:9.4g} {m['units'][c]:5s}  "
+                    f"(~{(rb / nu) ** 2:8.0f} -> {(ra / nu) ** 2:8.0f} x noise; noise used {nu:.3g}, "
+                    f"estimated {ne if ne is not None else float('nan'):.2g})")
+    return rows
+
+
+def print_doc(doc: dict | None, err: str, dt: float, label: str) -> None:
+    print(f"\n-- {label} ({dt:.0f} s)")
+    if doc is None:
+        print(f"   exit 2: {err}")
+        return
+    print(f"   baseline {fit_line(doc, 'baseline')}")
+    print(f"   final    {fit_line(doc)}")
+    for row in channel_table(doc):
+        print(row)
+    for f in doc["findings"]:
+        print(f"   finding: {finding_line(f)}")
+    if "identified" in doc:
+        ident = doc["identified"]
+        print(f"   identified ({ident['method'].get('output_error')}; wind alongside "
+              f"{ident['method'].get('wind_ned')}, airspeed gain "
+              f"{ident['method'].get('airspeed_sensor_gain')}):")
+        print("     " + ", ".join(f"{k}={v['value']:.4g}+-{v['sigma']:.2g}"
+                                  for k, v in ident["coefficients"].items()))
+        print("     held: " + ", ".join(sorted(ident.get("held", {}))))
+
+
+def run_sitl(out: Path) -> None:
+    """ArduPlane SITL (SIM_Plane physics): nominal Aerosonde vs identified on the first part."""
+    print("\n=== ArduPlane SITL arduplane-guided-wind4 (true wind 4 m/s from 30 deg) ===")
+    if not SITL.exists():
+        print("   (recording not found)")
+        return
+    rec = f"{SITL}@{SITL_SPLIT_S:g}:"
+    doc, dt, err = diagnose(rec, out / "sitl_nominal.json")
+    print_doc(doc, err, dt, f"{SITL_SPLIT_S:g} s - end against the Aerosonde")
+    doc, dt, err = diagnose(rec, out / "sitl_ident.json", None, f"{SITL}@0:{SITL_SPLIT_S:g}")
+    print_doc(doc, err, dt,
+              f"{SITL_SPLIT_S:g} s - end, identified on 0-{SITL_SPLIT_S:g} s (Aerosonde template)")
+
+
+def run_jsbsim(out: Path) -> None:
+    """JSBSim c172p under the sim bridge (the flight of tests/test_diagnose_jsbsim.py)."""
+    import importlib.util
+
+    print("\n=== JSBSim c172p (tests/test_diagnose_jsbsim.py flight; wind 5 m/s from 307 deg) ===")
+    spec = importlib.util.spec_from_file_location("jsbsim_proof", REPO / "tests" / "test_diagnose_jsbsim.py")
+    try:
+        mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
+    except Exception as exc:  # jsbsim missing: the section is skipped, not the benchmark
+        print(f"   skipped: {type(exc).__name__}: {exc}")
+        return
+    path = out / "c172p.tlog"
+    t0 = time.perf_counter()
+    mod.fly(path)
+    print(f"   flight {time.perf_counter() - t0:.0f} s")
+    rec = f"{path}@{mod.SPLIT_S:g}:{mod.DURATION_S:g}"
+    doc, dt, err = diagnose(rec, out / "jsb_nominal.json", mod.C172P)
+    print_doc(doc, err, dt, "second half against the hand-made c172p.toml")
+    doc, dt, err = diagnose(rec, out / "jsb_ident.json", mod.C172P, f"{path}@0:{mod.SPLIT_S:g}")
+    print_doc(doc, err, dt, "second half, identified on the first half (c172p.toml template)")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--only", choices=("uavart", "alfa"))
+    ap.add_argument("--only", choices=("uavart", "alfa", "sitl", "jsbsim"))
     ap.add_argument("--out", type=Path, default=None, help="keep the JSON documents here")
     args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
@@ -260,6 +345,10 @@ def main(argv: list[str] | None = None) -> int:
             run_uavart(out)
         if args.only in (None, "alfa"):
             run_alfa(out)
+        if args.only in (None, "sitl"):
+            run_sitl(out)
+        if args.only in (None, "jsbsim"):
+            run_jsbsim(out)
         print(f"\ntotal {time.perf_counter() - t0:.0f} s")
     return 0
 

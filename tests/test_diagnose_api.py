@@ -60,3 +60,17 @@ def test_explanation_claims_damage_only_for_a_change_during_the_flight():
     pitot_start = _sentence(_candidate("airspeed_sensor_scale", None, [0.9], None), None)
     pitot_later = _sentence(_candidate("airspeed_sensor_scale", None, [0.9], 18.0), None)
     assert "ARSPD_RATIO" in pitot_start and "ARSPD_RATIO" not in pitot_later
+
+
+def test_summary_gives_the_residual_in_physical_units_beside_its_noise():
+    """A nearly noise-free recording makes "x noise" huge for small errors: the summary says
+    how large the residual is in the channel's unit and which noise level it was weighed by."""
+    from companiond.diagnose.pipeline import summary_text
+
+    fit = {"p": {"r2": 0.9, "nrmse": 0.3, "theil": 0.1}, "Va": {"r2": 0.8, "nrmse": 0.4, "theil": 0.1}}
+    doc = {"recording": "x.tlog", "airframe": "a", "duration_s": 60.0, "baseline": {"fit": fit, "score": 0.5},
+           "final": {"fit": fit, "score": 0.85}, "mismatch": [], "findings": [], "notes": [],
+           "method": {"residual_rms_after": {"p": 0.04, "Va": 0.69}, "noise_used": {"p": 0.003, "Va": 0.1},
+                      "units": {"p": "rad/s", "Va": "m/s"}}}
+    text = summary_text(doc)
+    assert "rms 0.04 rad/s (noise 0.003)" in text and "rms 0.69 m/s (noise 0.1)" in text

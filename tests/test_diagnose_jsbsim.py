@@ -207,11 +207,20 @@ def test_identified_on_first_half_finds_the_wind_on_the_second(second_half):
     assert bounds_violations(ident) == []
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "measured 2026-12-12: residual after the findings 410x the noise with the identified airframe "
-    "vs 414x with the hand-made one (before any finding 853x vs 1396x): identify's linear "
-    "coefficients from 75 s do not absorb JSBSim's structural differences (tabulated C_L/C_D, "
-    "propwash elevator/rudder power, alpha-dot, piston engine); see docs/diagnose-proofs.md"))
 def test_identified_on_first_half_explains_second_half_much_better(second_half):
+    """Identified on the first half (equation error, then output error with the wind as a
+    nuisance, from the hand-made file as template), the airframe explains the unseen second
+    half far better than the hand-made file: less than half its residual once both have had
+    their findings, and better on every attitude-rate channel in physical units."""
     nominal, ident = second_half
-    assert ident["method"]["cost_to_noise_after"] < 0.5 * nominal["method"]["cost_to_noise_after"]
+    assert ident["method"]["cost_to_noise_after"] < 0.5 * nominal["method"]["cost_to_noise_after"], (
+        ident["method"]["cost_to_noise_after"], nominal["method"]["cost_to_noise_after"])
+    rms_nom, rms_id = nominal["method"]["residual_rms_after"], ident["method"]["residual_rms_after"]
+    for ch in ("p", "q", "r"):
+        assert rms_id[ch] < rms_nom[ch], (ch, rms_id[ch], rms_nom[ch])
+    print("\nJSBSim c172p second half, cost/noise before -> after findings: hand-made "
+          f"{nominal['method']['cost_to_noise_before']} -> {nominal['method']['cost_to_noise_after']}, "
+          f"identified {ident['method']['cost_to_noise_before']} -> {ident['method']['cost_to_noise_after']}")
+    for ch in nominal["method"]["channels"]:
+        print(f"  {ch:5s} rms hand-made {rms_nom[ch]} identified {rms_id[ch]} "
+              f"{nominal['method']['units'][ch]} (noise {ident['method']['noise_used'][ch]})")

@@ -17,7 +17,7 @@ def run(args: argparse.Namespace) -> int:
 
     from companiond.cli import UsageError
     from companiond.diagnose.flight import RecordingUnusable
-    from companiond.diagnose.identify import identify_airframe
+    from companiond.diagnose.identify import _value_of, identify_airframe
     from companiond.model.airframe import AirframeError, airframe_to_toml, load_airframe
 
     try:
@@ -28,15 +28,28 @@ def run(args: argparse.Namespace) -> int:
         ident = identify_airframe(args.recording, template)
     except RecordingUnusable as exc:
         raise UsageError(str(exc).splitlines()[0]) from None
+    how = "equation error + output error" if ident.method.get("output_error") == "accepted" \
+        else "equation error"
     header = (f"Identified by companiond identify from {Path(args.recording).name} "
-              f"(template {template.name}, {ident.n_samples} samples, equation error).\n"
-              "Coefficients without a comment kept the template's value (not excited by the flight).")
+              f"(template {template.name}, {ident.n_samples} samples, {how}).\n"
+              "Uncertainties are 1 sigma (Cramer-Rao, corrected for coloured residuals). Coefficients\n"
+              "marked 'template value kept' were not resolved by the flight.")
     text = airframe_to_toml(ident.airframe, comments=ident.comments(), header=header)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(text)
-    print(f"identified {len(ident.values)} coefficients from {ident.n_samples} samples -> {args.out}")
+    print(f"identified {len(ident.values)} coefficients from {ident.n_samples} samples ({how}) -> {args.out}")
     for k in sorted(ident.sigma):
-        print(f"  {k:<14} {ident.values[k]:+10.4f}  +- {ident.sigma[k]:.4f}   "
-              f"(template {getattr(template.aero, k):+.4f})")
-    print("  R^2: " + ", ".join(f"{k} {v:.2f}" for k, v in ident.r2.items()))
+        print(f"  {k:<22} {ident.values[k]:+10.4f}  +- {ident.sigma[k]:.4f}   "
+              f"(template {_value_of(template, k):+.4f})")
+    if ident.held:
+        print("held at the template's value (or near it), with the reason:")
+        for k in sorted(ident.held):
+            print(f"  {k:<22} {ident.held[k]}")
+    wind = ident.method.get("wind_ned")
+    if wind is not None:
+        print(f"  steady wind fitted alongside (not written): {wind} m/s NED")
+    if "airspeed_sensor_gain" in ident.method:
+        print(f"  airspeed sensor reads {ident.method['airspeed_sensor_gain']:.3f} x true airspeed "
+              "(fitted alongside, not written)")
+    print("  equation-error R^2: " + ", ".join(f"{k} {v:.2f}" for k, v in ident.r2.items()))
     return 0

@@ -2,8 +2,7 @@
 
 Theory of operation
 -------------------
-1. Read the recording's signals (hal.recording.load_signals for tlog/bin/csv; a plain CSV
-   reader of recording.md's column names when the HAL reader is not installed).
+1. Read the recording's signals (hal.recording.load_signals: tlog, bin, csv, ALFA folders).
 2. Put every signal on one uniform time grid (the attitude stream's rate, at most 50 Hz),
    interpolating across short gaps only; longer gaps split the flight.
 3. Map servo outputs to deflections through the airframe's servo map, overridden by the
@@ -20,8 +19,6 @@ noise level of every channel estimated from the data, and notes for the report.
 
 from __future__ import annotations
 
-import contextlib
-import csv
 import dataclasses
 import math
 from dataclasses import dataclass, field
@@ -69,56 +66,26 @@ class Flight:
         return float(self.arrays.time_s[-1] - self.arrays.time_s[0])
 
 
-def _read_csv(path: Path) -> tuple[dict[str, np.ndarray], dict[str, float]]:
-    try:
-        with path.open(newline="") as fh:
-            reader = csv.reader(fh)
-            header = next(reader)
-            rows = list(reader)
-    except StopIteration:
-        raise RecordingUnusable(f"{path}: empty file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise RecordingUnusable(f"{path}: cannot read: {exc}") from None
-    header = [h.strip() for h in header]
-    if not header or header[0] != "time_s":
-        raise RecordingUnusable(f"{path}: not a recording CSV (the first column must be time_s)")
-    data = np.full((len(rows), len(header)), np.nan)
-    for i, row in enumerate(rows):
-        for j, value in enumerate(row[: len(header)]):
-            with contextlib.suppress(ValueError):
-                data[i, j] = float(value)
-    return {h: data[:, j] for j, h in enumerate(header)}, {}
-
-
 def _read_signals(path: Path, airframe: Airframe):
-    """Native-rate series (name -> (t, values)), parameters and servo map of a recording."""
+    """Native-rate series (name -> (t, values)), parameters and servo map of a recording.
+
+    One reader: hal.recording (tlog, DataFlash bin, recording.md CSV, ALFA folders). Its
+    refusals and I/O or format errors become :class:`RecordingUnusable` with its own line;
+    anything else is a reader bug and propagates as one (it is not hidden behind another
+    reader's guess).
+    """
+    from hal.recording import RecordingError, load_signals
+
     try:
-        from hal.recording import RecordingError, load_signals
-    except ImportError:
-        load_signals = None
-    if load_signals is not None:
-        try:
-            sig = load_signals(path, airframe=airframe)
-        except RecordingError as exc:
-            text = str(exc).splitlines()[0] if str(exc) else f"{path}: unreadable"
-            raise RecordingUnusable(text) from None
-        except ImportError:
-            sig = None  # a HAL part still missing: fall back to the plain CSV reader below
-        except (OSError, ValueError) as exc:
-            raise RecordingUnusable(f"{path}: cannot read: {exc}") from None
-        except Exception as exc:  # a reader bug must not become a traceback
-            if path.suffix.lower() != ".csv":
-                raise RecordingUnusable(f"{path}: cannot read: {type(exc).__name__}: {exc}") from None
-            sig = None
-        if sig is not None:
-            series = dict(sig.native) if sig.native else {
-                k: (np.asarray(sig.time_s, float), np.asarray(v, float)) for k, v in sig.columns.items()}
-            return series, dict(sig.params or {}), sig.servo_map
-    if path.suffix.lower() != ".csv":
-        raise RecordingUnusable(f"{path}: reading {path.suffix} recordings needs hal.recording")
-    cols, params = _read_csv(path)
-    t = cols.pop("time_s")
-    return {k: (t, v) for k, v in cols.items()}, params, None
+        sig = load_signals(path, airframe=airframe)
+    except RecordingError as exc:
+        text = str(exc).splitlines()[0] if str(exc) else f"{path}: unreadable"
+        raise RecordingUnusable(text) from None
+    except (OSError, EOFError, ValueError) as exc:  # truncated, undecodable, not a recording
+        raise RecordingUnusable(f"{path}: cannot read: {type(exc).__name__}: {exc}") from None
+    series = dict(sig.native) if sig.native else {
+        k: (np.asarray(sig.time_s, float), np.asarray(v, float)) for k, v in sig.columns.items()}
+    return series, dict(sig.params or {}), sig.servo_map
 
 
 def _finite_series(t: np.ndarray, y: np.ndarray):
@@ -133,6 +100,27 @@ def _native_rate(t: np.ndarray, y: np.ndarray) -> float:
     # count changes, not repeats (a log resampled by a reader repeats held values)
     changes = np.count_nonzero(np.diff(yy) != 0) + 1
     return changes / max(tt[-1] - tt[0], 1e-9)
+
+
+def _update_rate(t: np.ndarray, y: np.ndarray) -> float:
+    """Rate at which a held stream (servo outputs) is updated [Hz].
+
+    A command that does not change for a while (a steady servo, 1 us quantisation) still
+    comes at its stream's rate: counting changes alone would call a quiet 50 Hz stream slow.
+    The shortest regular interval between changes (their 10th percentile) is the update
+    period; a slow stream resampled by a reader (repeated values) never changes faster.
+    """
+    tt, yy = _finite_series(t, y)
+    if tt.size < 3:
+        return 0.0
+    tc = tt[1:][np.diff(yy) != 0]
+    if tc.size < 10:
+        return _native_rate(t, y)
+    step = np.diff(tc)
+    step = step[step > 0]
+    if step.size == 0:
+        return _native_rate(t, y)
+    return max(_native_rate(t, y), 1.0 / float(np.percentile(step, 10)))
 
 
 def _resample(t_grid, t, y, max_gap_s=_GAP_S):
@@ -364,7 +352,7 @@ def flight_from_series(name, series, params, airframe: Airframe, rate_hz=None, s
 
     servo_keys = [k for k in series if k.startswith("servo")] or [
         k for k in ("delta_e", "delta_a", "delta_r") if k in series]
-    servo_rate = max((_native_rate(*series[k]) for k in servo_keys), default=native)
+    servo_rate = max((_update_rate(*series[k]) for k in servo_keys), default=native)
     if servo_rate < 25.0:
         notes.append(f"servo outputs at {servo_rate:.0f} Hz: commands interpolated between samples")
     arrays = FlightArrays(time_s=t_grid, delta_cmd=np.nan_to_num(delta), input_hold=servo_rate >= 25.0,

@@ -1,40 +1,87 @@
-"""Identify an airframe's aerodynamic coefficients from a healthy flight (equation error).
+"""Identify an airframe's aerodynamic coefficients from a healthy flight.
 
 Theory of operation
 -------------------
-SIDPAC-style equation error: at every airborne sample the forces and moments the aircraft
-felt are reconstructed from the recording itself,
+Two steps, as in SIDPAC (Klein & Morelli, *Aircraft System Identification*, AIAA 2006,
+chapters 5-6 and 11).
 
-    F_b = m a_meas                           (accelerometer: specific force, aero + thrust)
-    M_b = J omega_dot + omega x (J omega)    (omega_dot: smoothed derivative of the gyros)
+**1. Equation error with consistently filtered signals.** At every airborne sample the
+forces and moments the aircraft felt are reconstructed from the recording,
 
-turned into coefficients with the dynamic pressure of the air-relative velocity (ground
-velocity minus the data's own wind evidence), and regressed on the model's own terms
-(dynamics.md): for instance ``C_m = C_m_0 + C_m_alpha alpha + C_m_q c q / 2Va + C_m_delta_e
-delta_e``. Each regression is ordinary least squares with the template's values kept for
-terms the flight does not excite (regressor spread too small); the standard errors are
-``s^2 (X^T X)^-1`` inflated by the residuals' correlation time. Thrust comes from the
-template's propeller model (equation error cannot separate it from drag).
+    F_b = m a_meas                           (accelerometer: aerodynamic force + thrust)
+    M_b = J omega_dot + omega x (J omega)    (gyros; Jxz coupling included)
 
-Pure numpy; the recording is read by flight.py.
+and regressed, in *dimensional* form, on the model's own terms (dynamics.md), for instance
+``M_y = qbar S c (C_m_0 + C_m_alpha alpha + C_m_q c q / 2Va + C_m_delta_e delta_e)``.
+Every signal of the regression - the targets and every regressor product such as
+``qbar S b beta`` - goes through the *same* zero-phase low-pass filter ``F`` (fourth-order
+Butterworth, ``sosfiltfilt``, cut-off ``FILTER_HZ``), and ``omega_dot`` is the derivative of
+the filtered rates (``F`` commutes with d/dt). The equation therefore stays exact under the
+filter while the noise above the cut-off is removed; differentiating raw gyros (or
+smoothing the target and the regressors differently, as before) biases every slope. The
+held servo commands act over the interval that follows each sample: the command regressor
+at a sample is the staircase's band-limited value there (the box average centred half a
+step earlier, to second order). Air-relative velocity is
+the ground velocity minus the data's own wind evidence, rotated into body axes, then
+reconstructed with the accelerometers and gyros (a Rauch-Tung-Striebel smoother of the
+body-axis kinematics, :func:`_smooth_air_velocity`): GPS velocity rotated by a noisy
+attitude carries 2-3 mrad of noise on alpha and beta, as much as a closed-loop flight's
+sideslip, which would bias every beta derivative towards zero (errors in variables).
+
+Collinearity (closed loop: the roll-rate loop keeps ``p`` proportional to ``delta_a``, a yaw
+damper ``delta_r`` to ``r``) is diagnosed per equation with variance inflation factors and
+the parameter uncertainties; a coefficient whose estimate is not resolved (relative
+standard error above ``MAX_REL_SIGMA`` of its size) or is collinear (VIF above ``MAX_VIF``)
+is held at the template's value and the equation refitted without it;
+:attr:`Identified.held` says which and why.
+
+Equation-error uncertainties are Cramér-Rao bounds corrected for coloured residuals
+(Morelli & Klein, "Determining the accuracy of maximum likelihood parameter estimates with
+colored residuals", NASA CR-194893, 1994): ``Cov = (X^T X)^-1 [sum_k R_ee(k) sum_i x_i
+x_{i-k}^T] (X^T X)^-1`` with the residual autocorrelation ``R_ee`` (the filtered residual
+is coloured; ``s^2 (X^T X)^-1`` would be several times too small).
+
+**2. Output error on windows.** The equation-error estimates start a Gauss-Newton
+(``least_squares``) fit on the windowed simulations ``diagnose`` scores
+(model.simulate_windows: the model core's batch integrator, each candidate an aircraft with
+its own coefficients), each window started from the reconstructed state
+(:func:`reconstructed_state`; a raw initial sample's noise would act over the whole
+window). Free: every coefficient the flight excites, those equation error could not resolve
+or separate included (the simulated responses weigh the fast transients the regression
+cannot, and a term held at a wrong template value would bias the others), the drag polar (``C_D_p``,
+Oswald ``e``) and the propeller (a thrust scale on ``C_T0..C_T2`` and ``V_max``);
+nuisance: a horizontal steady wind and the airspeed sensor's scale (neither is written).
+Mixed estimation (Klein & Morelli 5.6): the template is a prior of one value's size, its
+weight scaled to the residual's level. Output-error uncertainties are sandwich bounds with a
+Newey-West estimate of the score covariance within each window (the residuals are
+correlated in time and across channels within a window, nearly independent between
+windows). A coefficient whose posterior
+standard deviation stays above ``MAX_REL_SIGMA`` of its size or above half the prior's is
+reported as not identified. The step is kept only when it lowers the output-error cost.
+
+Pure numpy/scipy; the recording is read by flight.py.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy.signal import savgol_filter
+from scipy import optimize
+from scipy.signal import butter, sosfiltfilt
 
-from companiond.diagnose.flight import Flight, load_flight
+from companiond.diagnose.flight import Flight, RecordingUnusable, load_flight
 from companiond.model.airframe import Airframe
 from companiond.model.dynamics import propeller_thrust_torque
 from companiond.model.frames import R_ned_b_from_euler
 
-__all__ = ["Identified", "equation_error_data", "identify_airframe", "identify_from_flight"]
+__all__ = ["FILTER_HZ", "Identified", "colored_covariance", "equation_error_data", "identify_airframe",
+           "identify_from_flight", "reconstructed_state"]
 
+#: Equation -> (coefficient, regressor) terms of the model (dynamics.md).
 _EQUATIONS = {
     "C_m": (("C_m_0", "1"), ("C_m_alpha", "alpha"), ("C_m_q", "qh"), ("C_m_delta_e", "de")),
     "C_ell": (("C_ell_0", "1"), ("C_ell_beta", "beta"), ("C_ell_p", "ph"), ("C_ell_r", "rh"),
@@ -44,213 +91,819 @@ _EQUATIONS = {
     "C_Y": (("C_Y_0", "1"), ("C_Y_beta", "beta"), ("C_Y_delta_a", "da"), ("C_Y_delta_r", "dr")),
     "C_L": (("C_L_0", "1"), ("C_L_alpha", "alpha"), ("C_L_q", "qh"), ("C_L_delta_e", "de")),
 }
-#: Least spread of a regressor for its coefficient to be identified [rad or -].
-_MIN_SPREAD = {"alpha": 0.01, "beta": 0.005, "qh": 0.002, "ph": 0.005, "rh": 0.002,
-               "de": 0.01, "da": 0.01, "dr": 0.01, "1": 0.0}
+#: Least spread of a regressor for its coefficient to be tried [rad or -].
+#: (A floor against regressors that are noise only; whether an excited term is resolved is
+#: the uncertainty's business: qh = c q / 2Va is 4e-4 for a pitch rate of 0.1 rad/s.)
+_MIN_SPREAD = {"alpha": 0.002, "beta": 0.001, "qh": 0.0001, "ph": 0.0005, "rh": 0.0002,
+               "de": 0.002, "da": 0.002, "dr": 0.002, "1": 0.0}
+#: Zero-phase low-pass cut-off of the equation-error signals [Hz] (capped by the data rate).
+FILTER_HZ = 5.0
+#: A coefficient is held at the template's value when its standard error exceeds this
+#: fraction of its size (max of |estimate|, |template| and the family's floor) ...
+MAX_REL_SIGMA = 0.3
+#: ... or when its regressor's variance inflation factor exceeds this (Belsley, Kuh & Welsch;
+#: Klein & Morelli 5.4: VIF > 10 is harmful collinearity; closed loop makes 20-30 common and
+#: harmless when the uncertainty is small, so the uncertainty decides below this).
+MAX_VIF = 40.0
+#: Size below which a coefficient's relative error is measured against this floor instead.
+_FLOOR = {"_0": 0.004, "delta": 0.02, "default": 0.02}
+#: Physical signs: an estimate of the wrong sign is not accepted (the template's is kept).
+_SIGN = {"C_m_alpha": -1, "C_m_q": -1, "C_ell_p": -1, "C_n_r": -1, "C_L_alpha": 1, "C_n_beta": 1,
+         "C_Y_beta": -1, "C_m_delta_e": -1}
 
 
 @dataclass
 class Identified:
+    """Result of :func:`identify_from_flight`.
+
+    Attributes
+    ----------
+    airframe : the template with the identified coefficients.
+    values, sigma : identified coefficient -> value, standard error (1 sigma, coloured-residual
+        corrected).
+    r2 : equation -> equation-error coefficient of determination.
+    held : coefficient -> why it kept the template's value (not excited, collinear, unresolved).
+    method : how the values were obtained (filter, output error accepted or not, costs).
+    """
+
     airframe: Airframe
     values: dict[str, float]
     sigma: dict[str, float]
     r2: dict[str, float]
     n_samples: int
     source: str
+    held: dict[str, str] = field(default_factory=dict)
+    method: dict = field(default_factory=dict)
 
     def comments(self) -> dict[str, str]:
         out = {}
+        how = "equation + output error" if self.method.get("output_error") == "accepted" else \
+            "equation error"
+        def key(k):
+            if k == "propulsion.thrust_gain":
+                return "propulsion.C_T0"
+            return k if "." in k else f"aero.{k}"
+
+        for k, why in self.held.items():
+            out[key(k)] = (f"not identified: {why}" if why.startswith("not resolved by the flight")
+                           else f"template value kept: {why}")
         for k, v in self.sigma.items():
-            out[f"aero.{k}"] = (f"identified by equation + output error from {self.source}: "
-                                f"+- {v:.3g} (1 sigma)")
+            if k == "propulsion.thrust_gain":
+                out[key(k)] = (f"C_T0..C_T2 scaled by {self.values[k]:.3f} +- {v:.2g} (thrust at every "
+                               f"advance ratio), identified by {how} from {self.source}")
+            else:
+                out[key(k)] = f"identified by {how} from {self.source}: +- {v:.3g} (1 sigma)"
         return out
 
     def summary_dict(self) -> dict:
         return {"source": self.source, "samples": self.n_samples,
                 "coefficients": {k: {"value": round(self.values[k], 5), "sigma": round(self.sigma[k], 5)}
                                  for k in self.sigma},
-                "r2": {k: round(v, 3) for k, v in self.r2.items()}}
+                "held": dict(self.held),
+                "r2": {k: round(v, 3) for k, v in self.r2.items()},
+                "method": dict(self.method)}
 
 
-def equation_error_data(flight: Flight, airframe: Airframe, wind_ned=None) -> dict[str, np.ndarray]:
-    """Per-sample measured coefficients and regressors of the airborne part of ``flight``."""
+# --------------------------------------------------------------------- equation error
+
+
+def _segments(mask: np.ndarray, min_len: int) -> list[tuple[int, int]]:
+    """``[start, stop)`` runs of True in ``mask`` at least ``min_len`` long."""
+    m = np.concatenate([[False], mask, [False]]).astype(np.int8)
+    d = np.diff(m)
+    starts, stops = np.flatnonzero(d == 1), np.flatnonzero(d == -1)
+    return [(int(a), int(b)) for a, b in zip(starts, stops, strict=True) if b - a >= min_len]
+
+
+def _derivative(y: np.ndarray, dt: float) -> np.ndarray:
+    """Fourth-order central difference along axis 0 (second order at the ends)."""
+    out = np.gradient(y, dt, axis=0)
+    if y.shape[0] >= 5:
+        out[2:-2] = (-y[4:] + 8 * y[3:-1] - 8 * y[1:-3] + y[:-4]) / (12 * dt)
+    return out
+
+
+def _smooth_air_velocity(y: np.ndarray, acc: np.ndarray, omega: np.ndarray, g_b: np.ndarray, dt: float,
+                         r_var: np.ndarray, q_var: float) -> np.ndarray:
+    """Flight-path reconstruction of the air-relative body velocity (Rauch-Tung-Striebel).
+
+    States ``[u, v, w, b_ax, b_ay, b_az]`` (air-relative velocity, accelerometer bias) with
+    the kinematics ``v' = (a_meas - b_a) + g_b - omega x v`` (a steady wind leaves it
+    unchanged), measured by ``y = R_ned_b^T (v_ned - w_ned)``. GPS velocity rotated by a
+    noisy attitude carries ~2-3 mrad of noise on alpha and beta, the size of a well-flown
+    flight's sideslip: as regressors they would bias every beta derivative towards zero
+    (errors in variables). The accelerometers and gyros know the fast part much better.
+
+    Parameters
+    ----------
+    y, acc, omega, g_b : ``(N, 3)`` [m/s, m/s^2, rad/s, m/s^2].
+    r_var : ``(3,)`` measurement noise variance [m^2/s^2]; q_var : velocity process noise
+        variance per step [m^2/s^2].
+    """
+    N = y.shape[0]
+    I6 = np.eye(6)
+    Q = np.diag([q_var] * 3 + [1e-8 * dt] * 3)
+    Rm = np.diag(r_var)
+    x = np.zeros((N, 6))
+    P = np.zeros((N, 6, 6))
+    xp_all = np.zeros((N, 6))
+    Pp_all = np.zeros((N, 6, 6))
+    F_all = np.zeros((N, 6, 6))
+    xk = np.concatenate([y[0], np.zeros(3)])
+    Pk = np.diag(list(r_var) + [0.05**2] * 3)
+    for k in range(N):
+        if k > 0:
+            w_ = omega[k - 1]
+            Wx = np.array([[0, -w_[2], w_[1]], [w_[2], 0, -w_[0]], [-w_[1], w_[0], 0]])
+            F = I6.copy()
+            F[:3, :3] -= dt * Wx
+            F[:3, 3:] = -dt * np.eye(3)
+            F_all[k] = F
+            xk = F @ xk
+            xk[:3] += dt * (acc[k - 1] + g_b[k - 1])
+            Pk = F @ Pk @ F.T + Q
+        xp_all[k], Pp_all[k] = xk, Pk
+        S = Pk[:3, :3] + Rm
+        K = np.linalg.solve(S, Pk[:3, :]).T  # (6, 3)
+        xk = xk + K @ (y[k] - xk[:3])
+        Pk = Pk - K @ Pk[:3, :]
+        x[k], P[k] = xk, Pk
+    xs = x.copy()
+    for k in range(N - 2, -1, -1):
+        C = np.linalg.solve(Pp_all[k + 1].T, (P[k] @ F_all[k + 1].T).T).T
+        xs[k] = x[k] + C @ (xs[k + 1] - xp_all[k + 1])
+    return xs[:, :3]
+
+
+def _ee_signals(flight: Flight, airframe: Airframe, wind_ned=None) -> dict:
+    """Filtered dimensional targets and regressors of the airborne part of ``flight``.
+
+    Returns a dict with per-equation ``target`` arrays [N or N m], regressor arrays
+    ``X[eq][reg]`` (the regressor times ``qbar S`` (x ``b`` or ``c``)), the filtered
+    non-dimensional regressors and ``qbar_S`` for reporting, and the sample count.
+    """
     a = flight.arrays
     dt = a.dt
-    m = flight.airborne & np.all(np.isfinite(a.accel_b), axis=1)
+    fs = 1.0 / dt
     if wind_ned is None:
         from companiond.diagnose.pipeline import _wind_evidence
 
         w, _ = _wind_evidence(flight)
         wind_ned = np.zeros(3) if w is None else w
-    phi, th, psi = a.euler.T
-    R = R_ned_b_from_euler(phi, th, psi)
-    v_air_b = np.einsum("kji,kj->ki", R, a.v_ned - np.asarray(wind_ned)[None, :])
-    Va = np.linalg.norm(v_air_b, axis=1)
-    alpha = np.arctan2(v_air_b[:, 2], v_air_b[:, 0])
-    beta = np.arcsin(np.clip(v_air_b[:, 1] / np.maximum(Va, 1.0), -1, 1))
-    win = max(5, round(0.06 / dt) | 1)  # short: the roll and short-period modes are fast
-    # alpha and beta from noisy attitude and GPS velocity carry ~3 mrad of noise, the size of
-    # the signal of a well-flown flight; unsmoothed they bias every regression towards zero
-    # (errors in variables). A 0.2 s quadratic smoother keeps the short period (< 3 Hz).
-    win_ab = max(5, round(0.2 / dt) | 1)
-    if alpha.size > win_ab:
-        alpha = savgol_filter(np.nan_to_num(alpha), win_ab, 2)
-        beta = savgol_filter(np.nan_to_num(beta), win_ab, 2)
-    omega = a.omega_b
-    if omega.shape[0] > win:
-        omega_s = savgol_filter(omega, win, 2, axis=0)
-        omega_dot = savgol_filter(omega, win, 2, deriv=1, delta=dt, axis=0)
-    else:
-        omega_s, omega_dot = omega, np.gradient(omega, dt, axis=0)
+    wind_ned = np.asarray(wind_ned, float)
+    fc = min(FILTER_HZ, 0.3 * fs, 0.45 * max(_slow_rate_hz(flight), 1.0))  # below the slowest Nyquist
+    sos = butter(4, fc / (0.5 * fs), output="sos")
+    edge = max(3, math.ceil(1.5 / fc / dt))  # filter transients at segment ends
+    ok = flight.airborne & np.all(np.isfinite(a.accel_b), axis=1) & np.all(np.isfinite(a.euler), axis=1)
+    segs = _segments(ok, 2 * edge + max(10, int(1.0 / dt)))
+
+    s_att, s_vel, s_acc, s_gyr, va_typ = _noise_levels(flight)
+    r_var = np.full(3, s_vel**2 + (va_typ * s_att) ** 2)
+    q_var = (s_acc**2 + (9.81 * s_att) ** 2 + (va_typ * s_gyr) ** 2) * dt**2
+    smooth = _slow_rate_hz(flight) >= 8.0  # the kinematics need fast attitude and IMU streams
     M_ = airframe.mass
-    J = np.array([[M_.Jx, 0, -M_.Jxz], [0, M_.Jy, 0], [-M_.Jxz, 0, M_.Jz]], float)
-    moment = omega_dot @ J.T + np.cross(omega_s, omega_s @ J.T)
     G = airframe.geometry
     rho = airframe.environment.rho
-    qbar = 0.5 * rho * Va**2
-    d = a.delta_cmd
-    T_p, Q_p = propeller_thrust_torque(Va, d[:, 3], airframe)
-    force = M_.mass * a.accel_b
-    f_ax = force[:, 0] - T_p
-    L = np.sin(alpha) * f_ax - np.cos(alpha) * force[:, 2]
-    ok = m & (Va > 3.0)
-    data = {
-        "C_m": moment[:, 1] / (qbar * G.S_wing * G.c),
-        "C_ell": (moment[:, 0] + Q_p) / (qbar * G.S_wing * G.b),
-        "C_n": moment[:, 2] / (qbar * G.S_wing * G.b),
-        "C_Y": force[:, 1] / (qbar * G.S_wing),
-        "C_L": L / (qbar * G.S_wing),
-        "1": np.ones_like(Va), "alpha": alpha, "beta": beta,
-        "qh": G.c * omega_s[:, 1] / (2 * Va), "ph": G.b * omega_s[:, 0] / (2 * Va),
-        "rh": G.b * omega_s[:, 2] / (2 * Va),
-        "de": d[:, 0], "da": d[:, 1], "dr": d[:, 2], "Va": Va,
-    }
-    return {k: np.asarray(v, float)[ok] for k, v in data.items()}
+    J = np.array([[M_.Jx, 0, -M_.Jxz], [0, M_.Jy, 0], [-M_.Jxz, 0, M_.Jz]], float)
+    d_all = a.delta_cmd
+    if a.input_hold:  # the held command acts over the step after its sample
+        # The continuous input is a staircase: its band-limited value at sample i is the box
+        # average of width dt centred half a step earlier; (-1, 13, 13, -1) / 24 over samples
+        # i-2..i+1 matches that box's response to second order (sinc = 1 - x^2/24).
+        dp = np.pad(d_all, ((2, 1), (0, 0)), mode="edge")
+        d_mid = (-dp[:-3] + 13 * dp[1:-2] + 13 * dp[2:-1] - dp[3:]) / 24.0
+    else:
+        d_mid = d_all
+    keys = ("1", "alpha", "beta", "qh", "ph", "rh", "de", "da", "dr")
+    out_t: dict[str, list] = {k: [] for k in _EQUATIONS}
+    out_x: dict[str, dict[str, list]] = {e: {r: [] for _, r in terms} for e, terms in _EQUATIONS.items()}
+    out_nd: dict[str, list] = {k: [] for k in (*keys, "Va", "qbar_S", "t")}
+    for s0, s1 in segs:
+        sl = slice(s0, s1)
+        phi, th, psi = a.euler[sl].T
+        R = R_ned_b_from_euler(phi, th, psi)
+        v_air_b = np.einsum("kji,kj->ki", R, a.v_ned[sl] - wind_ned[None, :])
+        if smooth:
+            g_b = np.einsum("kji,j->ki", R, np.array([0.0, 0.0, airframe.environment.gravity]))
+            v_air_b = _smooth_air_velocity(v_air_b, a.accel_b[sl], a.omega_b[sl], g_b, dt, r_var, q_var)
+        Va = np.maximum(np.linalg.norm(v_air_b, axis=1), 1.0)
+        alpha = np.arctan2(v_air_b[:, 2], v_air_b[:, 0])
+        beta = np.arcsin(np.clip(v_air_b[:, 1] / Va, -1, 1))
+        omega = a.omega_b[sl]
+        d = d_mid[sl]
+        qbar = 0.5 * rho * Va**2
+        T_p, Q_p = propeller_thrust_torque(Va, np.clip(d[:, 3], 0.0, 1.0), airframe)
+        force = M_.mass * a.accel_b[sl]
+        f_ax = force[:, 0] - T_p
+        raw = {
+            "Mx": np.cross(omega, omega @ J.T)[:, 0] + Q_p,
+            "My": np.cross(omega, omega @ J.T)[:, 1],
+            "Mz": np.cross(omega, omega @ J.T)[:, 2],
+            "Fy": force[:, 1],
+            "L": np.sin(alpha) * f_ax - np.cos(alpha) * force[:, 2],
+            "qS": qbar * G.S_wing,
+            "1": np.ones_like(Va), "alpha": alpha, "beta": beta,
+            # qbar * (c q / 2 Va) = rho Va c q / 4: computed so, without dividing by a noisy Va
+            "qS_qh": 0.25 * rho * Va * G.c * omega[:, 1] * G.S_wing,
+            "qS_ph": 0.25 * rho * Va * G.b * omega[:, 0] * G.S_wing,
+            "qS_rh": 0.25 * rho * Va * G.b * omega[:, 2] * G.S_wing,
+            "de": d[:, 0], "da": d[:, 1], "dr": d[:, 2], "Va": Va,
+        }
+        for k in ("alpha", "beta", "de", "da", "dr"):
+            raw[f"qS_{k}"] = raw["qS"] * raw[k]
+        Jw_f = sosfiltfilt(sos, omega @ J.T, axis=0)
+        filt = {k: sosfiltfilt(sos, v) for k, v in raw.items()}
+        Jw_dot = _derivative(Jw_f, dt)
+        target = {"C_m": Jw_dot[:, 1] + filt["My"], "C_ell": Jw_dot[:, 0] + filt["Mx"],
+                  "C_n": Jw_dot[:, 2] + filt["Mz"], "C_Y": filt["Fy"], "C_L": filt["L"]}
+        inner = slice(edge, (s1 - s0) - edge)
+        ref = {"C_m": G.c, "C_ell": G.b, "C_n": G.b, "C_Y": 1.0, "C_L": 1.0}
+        for eq, terms in _EQUATIONS.items():
+            out_t[eq].append(target[eq][inner])
+            for _, reg in terms:
+                col = filt["qS"] if reg == "1" else filt[f"qS_{reg}"]
+                out_x[eq][reg].append(ref[eq] * col[inner])
+        qS_f = filt["qS"][inner]
+        out_nd["qbar_S"].append(qS_f)
+        for k in keys:
+            src = filt["qS"] if k == "1" else filt[f"qS_{k}"]
+            out_nd[k].append(src[inner] / qS_f)
+        out_nd["Va"].append(filt["Va"][inner])
+        out_nd["t"].append(a.time_s[sl][inner])
+        out_nd.setdefault("_C_m", []).append(target["C_m"][inner] / (qS_f * G.c))
+        out_nd.setdefault("_C_ell", []).append(target["C_ell"][inner] / (qS_f * G.b))
+        out_nd.setdefault("_C_n", []).append(target["C_n"][inner] / (qS_f * G.b))
+        out_nd.setdefault("_C_Y", []).append(target["C_Y"][inner] / qS_f)
+        out_nd.setdefault("_C_L", []).append(target["C_L"][inner] / qS_f)
+    cat = lambda v: np.concatenate(v) if v else np.zeros(0)  # noqa: E731
+    return {"target": {k: cat(v) for k, v in out_t.items()},
+            "X": {e: {r: cat(v) for r, v in regs.items()} for e, regs in out_x.items()},
+            "nd": {k: cat(v) for k, v in out_nd.items()},
+            "segments": [(s1 - s0 - 2 * edge) for s0, s1 in segs], "filter_hz": fc}
 
 
-def _tau(e: np.ndarray) -> float:
-    e = e - e.mean()
-    v = np.mean(e * e)
-    if v <= 0:
-        return 1.0
-    tau = 1.0
-    for lag in range(1, min(200, e.size // 4)):
-        rho = np.mean(e[lag:] * e[:-lag]) / v
-        if rho < 0.05:
+def reconstructed_state(flight: Flight, airframe: Airframe, wind_ned=None) -> np.ndarray | None:
+    """``(K, 9)`` ``phi, theta, psi, p, q, r, vn, ve, vd`` with the noise taken out, to start
+    simulation windows from (flight-path reconstruction).
+
+    The air-relative velocity is the kinematic smoother's (:func:`_smooth_air_velocity`),
+    turned back into ground velocity with the same wind; attitude and rates get a cubic
+    Savitzky-Golay fit over 9 samples (their noise, not their transients). Outside the
+    airborne segments, and for streams slower than 8 Hz, the recording itself. A window
+    started from raw samples carries their noise as an initial-condition error into the
+    whole window (3 mrad of sideslip is the size of a closed-loop flight's sideslip).
+    """
+    a = flight.arrays
+    if _slow_rate_hz(flight) < 8.0 or not np.all(np.isfinite(a.accel_b[flight.airborne])):
+        return None
+    if wind_ned is None:
+        from companiond.diagnose.pipeline import _wind_evidence
+
+        w, _ = _wind_evidence(flight)
+        wind_ned = np.zeros(3) if w is None else w
+    wind_ned = np.asarray(wind_ned, float)
+    from scipy.signal import savgol_filter
+
+    out = np.column_stack([a.euler, a.omega_b, a.v_ned]).astype(float)
+    dt = a.dt
+    s_att, s_vel, s_acc, s_gyr, va_typ = _noise_levels(flight)
+    r_var = np.full(3, s_vel**2 + (va_typ * s_att) ** 2)
+    q_var = (s_acc**2 + (9.81 * s_att) ** 2 + (va_typ * s_gyr) ** 2) * dt**2
+    g = np.array([0.0, 0.0, airframe.environment.gravity])
+    for s0, s1 in _segments(flight.airborne, 12):
+        sl = slice(s0, s1)
+        att = savgol_filter(a.euler[sl], 9, 3, axis=0)
+        out[sl, 0:3] = att
+        out[sl, 3:6] = savgol_filter(a.omega_b[sl], 9, 3, axis=0)
+        R = R_ned_b_from_euler(*a.euler[sl].T)
+        v_air = np.einsum("kji,kj->ki", R, a.v_ned[sl] - wind_ned[None, :])
+        g_b = np.einsum("kji,j->ki", R, g)
+        v_air = _smooth_air_velocity(v_air, a.accel_b[sl], a.omega_b[sl], g_b, dt, r_var, q_var)
+        R_s = R_ned_b_from_euler(*att.T)
+        out[sl, 6:9] = np.einsum("kij,kj->ki", R_s, v_air) + wind_ned[None, :]
+    return out
+
+
+def _slow_rate_hz(flight: Flight) -> float:
+    """The slowest of the streams the reconstruction needs (attitude, body rates) [Hz]: a log
+    may carry its rates faster than its attitude (ALFA: attitude at 2.6 Hz)."""
+    att = float(flight.extra.get("rates", {}).get("attitude", flight.native_rate_hz) or 0.0)
+    return min(flight.native_rate_hz, att) if att > 0 else flight.native_rate_hz
+
+
+def _noise_levels(flight: Flight) -> tuple[float, float, float, float, float]:
+    """(attitude [rad], velocity [m/s], accelerometer [m/s^2], gyro [rad/s], typical speed)."""
+    a = flight.arrays
+    nz = flight.noise
+    ok = flight.airborne
+    va_typ = float(np.nanmedian(np.linalg.norm(a.v_ned[ok], axis=1))) if np.any(ok) else 20.0
+    s_att = float(np.nanmax([nz.get("phi", 0.002), nz.get("theta", 0.002), 1e-4]))
+    s_vel = float(np.nanmax([nz.get("vn", 0.05), nz.get("vd", 0.05), 0.01]))
+    s_acc = float(np.nanmax([nz.get("ax", 0.1), nz.get("ay", 0.1), 0.02]))
+    s_gyr = float(np.nanmax([nz.get("p", 0.004), nz.get("r", 0.004), 1e-4]))
+    return s_att, s_vel, s_acc, s_gyr, va_typ
+
+
+def equation_error_data(flight: Flight, airframe: Airframe, wind_ned=None) -> dict[str, np.ndarray]:
+    """Per-sample filtered coefficients and regressors of the airborne part of ``flight``.
+
+    Keys: the equations (``C_m C_ell C_n C_Y C_L``, measured coefficients) and the regressors
+    (``1 alpha beta qh ph rh de da dr``), plus ``Va`` and ``t``. Each regressor is the filtered
+    ``qbar S x`` over the filtered ``qbar S`` (so ``sum C_i x_i`` reproduces the coefficient).
+    """
+    s = _ee_signals(flight, airframe, wind_ned)
+    nd = s["nd"]
+    out = {k: nd[k] for k in ("1", "alpha", "beta", "qh", "ph", "rh", "de", "da", "dr", "Va", "t")}
+    for eq in _EQUATIONS:
+        out[eq] = nd[f"_{eq}"]
+    return out
+
+
+def _autocov(e: np.ndarray, lengths: list[int], max_lag: int) -> np.ndarray:
+    """Residual autocovariance ``R_ee(k)``, k = 0..L, within segments (no cross-segment pairs)."""
+    R = np.zeros(max_lag + 1)
+    cnt = np.zeros(max_lag + 1)
+    i = 0
+    for n in lengths:
+        x = e[i : i + n]
+        i += n
+        for k in range(min(max_lag, n - 1) + 1):
+            R[k] += float(x[k:] @ x[: n - k])
+            cnt[k] += n - k
+    return R / np.maximum(cnt, 1)
+
+
+def _corr_lag(e: np.ndarray, lengths: list[int], max_lag: int) -> int:
+    """Lag after which the residual autocorrelation has died out (first drop below 0.02)."""
+    R = _autocov(e, lengths, max_lag)
+    if R[0] <= 0:
+        return 0
+    rho = R / R[0]
+    below = np.flatnonzero(np.abs(rho) < 0.02)
+    return int(below[0]) if below.size else max_lag
+
+
+def colored_covariance(X: np.ndarray, e: np.ndarray, lengths: list[int], max_lag: int = 250) -> np.ndarray:
+    """Morelli & Klein's parameter covariance of least squares with coloured residuals.
+
+    ``Cov = (X^T X)^-1 [sum_{|k|<=L} R_ee(k) sum_i x_i x_{i-k}^T] (X^T X)^-1`` with ``R_ee``
+    the residual autocovariance and ``L`` the lag at which it has died out; pairs never
+    straddle two airborne segments.
+    """
+    L = _corr_lag(e, lengths, max_lag)
+    R = _autocov(e, lengths, L)
+    p = X.shape[1]
+    S = np.zeros((p, p))
+    i = 0
+    for n in lengths:
+        Xs = X[i : i + n]
+        i += n
+        S += R[0] * (Xs.T @ Xs)
+        for k in range(1, min(L, n - 1) + 1):
+            Mk = Xs[k:].T @ Xs[: n - k]
+            S += R[k] * (Mk + Mk.T)
+    Ainv = np.linalg.pinv(X.T @ X)
+    cov = Ainv @ S @ Ainv
+    # never below the white-residual bound (a residual anticorrelated by chance)
+    s2 = float(e @ e) / max(e.size - p, 1)
+    return cov + np.diag(np.maximum(np.diag(Ainv) * s2 - np.diag(cov), 0.0))
+
+
+def _scale_of(coeff: str, template: float, value: float) -> float:
+    fam = "_0" if coeff.endswith("_0") else ("delta" if "delta" in coeff else "default")
+    return max(abs(template), abs(value), _FLOOR[fam])
+
+
+def _vif(X: np.ndarray, names: list[str]) -> dict[str, float]:
+    """Variance inflation factor ``1 / (1 - R_j^2)`` of every non-constant column, ``R_j^2``
+    that of the column regressed on all the others (Klein & Morelli 5.4); ``inf`` for an
+    exact linear dependence."""
+    cols = [i for i, n in enumerate(names) if n != "1"]
+    out = {n: 1.0 for n in names}
+    if len(cols) < 2:
+        return out
+    Z = X[:, cols] - X[:, cols].mean(axis=0)
+    sd = Z.std(axis=0)
+    sd[sd == 0] = 1.0
+    Z = Z / sd
+    for j, i in enumerate(cols):
+        others = np.delete(Z, j, axis=1)
+        coef, *_ = np.linalg.lstsq(others, Z[:, j], rcond=None)
+        res = Z[:, j] - others @ coef
+        r2 = 1.0 - float(res @ res) / max(float(Z[:, j] @ Z[:, j]), 1e-300)
+        out[names[i]] = float(1.0 / (1.0 - r2)) if r2 < 1.0 - 1e-12 else math.inf
+    return out
+
+
+def _regress(eq: str, sig: dict, template, held: dict[str, str]):
+    """Least squares of one equation with the collinearity/identifiability hold rule."""
+    y_all = sig["target"][eq]
+    X_all = sig["X"][eq]
+    nd = sig["nd"]
+    lengths = sig["segments"]
+    terms = list(_EQUATIONS[eq])
+    free = []
+    y = y_all.copy()
+    for coeff, reg in terms:
+        if reg != "1" and np.std(nd[reg]) < _MIN_SPREAD[reg]:
+            held[coeff] = f"not excited (spread of {reg} {np.std(nd[reg]):.2g})"
+            y = y - float(getattr(template, coeff)) * X_all[reg]
+        else:
+            free.append((coeff, reg))
+    while True:
+        if not free:
+            return {}, {}, 0.0
+        X = np.column_stack([X_all[r] for _, r in free])
+        yy = y
+        theta, *_ = np.linalg.lstsq(X, yy, rcond=None)
+        e = yy - X @ theta
+        # robust: samples whose residual is beyond 4 robust sigmas (spikes, glitches) are left
+        # out (their count is small; segment lengths are kept so lags stay within segments)
+        mad = 1.4826 * np.median(np.abs(e - np.median(e)))
+        w = np.abs(e) <= 4.0 * max(mad, 1e-12)
+        Xw = X * w[:, None]
+        theta, *_ = np.linalg.lstsq(Xw, yy * w, rcond=None)
+        e = (yy - X @ theta) * w
+        cov = colored_covariance(Xw, e, lengths)
+        sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
+        names = [r for _, r in free]
+        vif = _vif(X[w], names)
+        worst, worst_score, why = None, 0.0, ""
+        for i, (coeff, reg) in enumerate(free):
+            tval = float(getattr(template, coeff))
+            rel = sd[i] / _scale_of(coeff, tval, theta[i])
+            sign = _SIGN.get(coeff)
+            bad_sign = sign is not None and np.sign(theta[i]) != sign and abs(theta[i]) > 2 * sd[i]
+            score = rel / MAX_REL_SIGMA
+            reason = f"not resolved (+-{sd[i]:.2g} on {theta[i]:+.3g}, VIF {vif[reg]:.0f})"
+            if vif[reg] > MAX_VIF:
+                score = max(score, vif[reg] / MAX_VIF)
+                reason = f"collinear (VIF {vif[reg]:.0f}), estimate {theta[i]:+.3g} +- {sd[i]:.2g}"
+            if bad_sign:
+                score = max(score, 10.0)
+                reason = f"estimate {theta[i]:+.3g} +- {sd[i]:.2g} has the wrong sign"
+            if score > 1.0 and score > worst_score and reg != "1":
+                worst, worst_score, why = i, score, reason
+        if worst is None:
             break
-        tau += 2 * rho
-    return tau
+        coeff, reg = free.pop(worst)
+        held[coeff] = why
+        y = y - float(getattr(template, coeff)) * X_all[reg]
+    ss = float(np.sum((y_all - y_all.mean()) ** 2)) or 1e-12
+    # R^2 of the whole equation (held terms included) in coefficient form
+    r2 = 1.0 - float(e @ e) / ss
+    return ({c: float(v) for (c, _), v in zip(free, theta, strict=True)},
+            {c: float(s) for (c, _), s in zip(free, sd, strict=True)}, r2)
+
+
+def _equation_error(flight: Flight, template: Airframe):
+    sig = _ee_signals(flight, template)
+    n = int(sig["nd"]["1"].size)
+    if n < 50:
+        raise RecordingUnusable(f"{flight.path}: too few airborne samples with accelerations to identify "
+                                "(the recording needs the accelerometer, ax ay az)")
+    values, sigma, r2, held = {}, {}, {}, {}
+    for eq in _EQUATIONS:
+        v, s, r = _regress(eq, sig, template.aero, held)
+        values.update(v)
+        sigma.update(s)
+        r2[eq] = r
+    return values, sigma, r2, held, n, sig["filter_hz"]
+
+
+# ------------------------------------------------------------------------ output error
+
+
+def _windows_problem(flight: Flight, airframe: Airframe, max_windows: int):
+    from companiond.diagnose.explain import build_problem
+
+    return build_problem(flight, airframe, max_windows=max_windows)
+
+
+#: Coefficients outside the moment/force equations that output error may also refine
+#: (drag polar and propeller), with the prior standard deviation of each relative to the
+#: template (mixed estimation; Klein & Morelli 5.6): a different airframe's template is a
+#: weak prior, so these are wide.
+_OE_EXTRA = (("C_D_p", 0.05), ("geometry.e", 0.5), ("propulsion.thrust_gain", 0.5),
+             ("propulsion.V_max", 0.3))
+#: Prior standard deviation of an equation coefficient [fraction of max(|template|, floor)].
+_PRIOR_REL = 1.0
+#: Output-error iterations (function evaluations of least_squares).
+OE_MAX_NFEV = 15
+
+
+def _apply(airframe: Airframe, changes: dict) -> Airframe:
+    """``airframe`` with ``changes`` (aero names, ``geometry.e``, ``propulsion.*``; the
+    synthetic ``propulsion.thrust_gain`` scales C_T0..C_T2, i.e. the thrust at every
+    advance ratio). Values may be ``(N,)`` arrays (batched candidates)."""
+    aero, geo, prop = {}, {}, {}
+    for k, v in changes.items():
+        if k.startswith("geometry."):
+            geo[k.split(".", 1)[1]] = v
+        elif k == "propulsion.thrust_gain":
+            P = airframe.propulsion
+            for c in ("C_T0", "C_T1", "C_T2"):
+                prop[c] = prop.get(c, getattr(P, c)) * v
+        elif k.startswith("propulsion."):
+            prop[k.split(".", 1)[1]] = v
+        else:
+            aero[k] = v
+    out = airframe
+    if aero:
+        out = dataclasses.replace(out, aero=dataclasses.replace(out.aero, **aero))
+    if geo:
+        out = dataclasses.replace(out, geometry=dataclasses.replace(out.geometry, **geo))
+    if prop:
+        out = dataclasses.replace(out, propulsion=dataclasses.replace(out.propulsion, **prop))
+    return out
+
+
+def _value_of(airframe: Airframe, name: str) -> float:
+    if name == "propulsion.thrust_gain":
+        return 1.0
+    if "." in name:
+        sec, key = name.split(".", 1)
+        return float(getattr(getattr(airframe, sec), key))
+    return float(getattr(airframe.aero, name))
+
+
+def _oe_residuals(problem, airframe: Airframe, names: list[str], X: np.ndarray, nuisance: np.ndarray,
+                  starts=None) -> np.ndarray:
+    """Weighted window residuals ``(C, W, n, m)`` of ``C`` coefficient vectors ``X`` and
+    nuisance vectors ``[wind_n, wind_e, wind_d, pitot_gain]``."""
+    from companiond.diagnose.model import nominal_params, param_index, simulate_windows
+
+    starts = problem.starts if starts is None else starts
+    C, W = X.shape[0], starts.size
+    changes = {k: np.repeat(X[:, i], W) for i, k in enumerate(names)}
+    af = _apply(airframe, changes) if names else airframe
+    P = np.repeat(nominal_params(airframe)[None], C, axis=0)
+    P[:, param_index("wind_n"):param_index("wind_n") + 3] = nuisance[:, :3]
+    P[:, param_index("pitot_gain")] = nuisance[:, 3]
+    with np.errstate(all="ignore"):
+        pred, meas = simulate_windows(problem.flight.arrays, starts, problem.n_steps, af, P,
+                                      problem.substeps)
+    ci = problem.ch_idx
+    e = (pred[:, :, 1:, ci] - meas[:, :, 1:, ci]) / problem.scale
+    e = np.where(np.isfinite(pred[:, :, 1:, ci]), e, 1e4)
+    e = np.where(np.isfinite(meas[:, :, 1:, ci]), e, 0.0)
+    return np.clip(e, -1e4, 1e4)
+
+
+def _oe_covariance(Jm: np.ndarray, f0: np.ndarray, W: int, n: int, m: int,
+                   prior_info: np.ndarray | None = None) -> np.ndarray:
+    """Output-error parameter variances, robust to coloured and cross-correlated residuals.
+
+    The residuals of one window are correlated in time (Morelli & Klein's coloured
+    residuals) and across channels (a bank error is the integral of a roll-rate error); the
+    windows restart from the recorded state and are nearly independent of each other. With
+    the score series of each window ``g_i = sum_channels J_i e_i`` (time step ``i``), the
+    sandwich ``Cov = M^-1 S M^-1``, ``S = sum_w sum_|k|<n (1 - |k|/n) sum_i g_i g_{i-k}^T``
+    (Newey-West within each window, Bartlett weights: positive semi-definite, and of full
+    rank even when a short flight has fewer windows than parameters, unlike a plain
+    cluster-robust sum), ``M = J^T J`` plus the prior's information under mixed estimation.
+    Never below the white-residual bound.
+    """
+    p = Jm.shape[1]
+    Jr = Jm.reshape(W, n, m, p)
+    fr = f0.reshape(W, n, m)
+    M = Jm.T @ Jm
+    if prior_info is not None:
+        M = M + np.diag(prior_info)
+    Minv = np.linalg.pinv(M)
+    g = np.einsum("wicp,wic->wip", Jr, fr)  # (W, n, p) score series
+    S = np.einsum("wip,wiq->pq", g, g)
+    for k in range(1, n):
+        Mk = np.einsum("wip,wiq->pq", g[:, k:], g[:, : n - k])
+        S += (1.0 - k / n) * (Mk + Mk.T)
+    if prior_info is not None:
+        S = S + np.diag(prior_info)
+    cov = Minv @ S @ Minv
+    s2 = float(f0 @ f0) / max(f0.size - p, 1)
+    return np.maximum(np.diag(cov), np.diag(Minv) * min(s2, 1.0))
+
+
+def _output_error(flight: Flight, template: Airframe, airframe: Airframe, values: dict, sigma: dict,
+                  held: dict, max_windows: int = 40, max_nfev: int | None = None):
+    """Refine the coefficients on windowed simulations (mixed estimation, template prior).
+
+    Free: the equation coefficients the flight excites (resolved by equation error or not), the drag
+    polar and propeller terms of ``_OE_EXTRA``; nuisance: a horizontal steady wind and the
+    airspeed sensor's scale. Each window starts from the reconstructed state
+    (:func:`reconstructed_state`). The prior is the template with standard deviation
+    ``_PRIOR_REL`` of each value's size, its weight scaled to the residual's actual level
+    (cost per sample times its correlation time) so that a structural misfit does not drown
+    it. A coefficient counts as identified when its posterior standard deviation is under
+    ``MAX_REL_SIGMA`` of its size and under half the prior's; otherwise it is reported in
+    ``held`` (its fitted value, pulled towards the template, stays in the airframe).
+    """
+    from companiond.diagnose.explain import _effective_tau
+    from companiond.diagnose.pipeline import _wind_evidence
+
+    init = reconstructed_state(flight, airframe)
+    if init is not None:
+        flight = dataclasses.replace(flight, arrays=dataclasses.replace(flight.arrays, init_state=init))
+    problem = _windows_problem(flight, airframe, max_windows)
+    # what the flight does not excite at all stays held; what the equation error could not
+    # resolve or separate (collinear in the closed loop) is tried again with the prior: the
+    # simulated responses weigh the fast transients the filtered regression cannot, and a
+    # term held at a wrong template value would bias every other estimate
+    stay = {k for k, why in held.items() if why.startswith("not excited")}
+    extra = [k for k, _ in _OE_EXTRA]
+    if _slow_rate_hz(flight) < 8.0:
+        # a slow log (ALFA: attitude at 2.6 Hz) cannot carry thirty free terms: only what the
+        # equation error resolved is refined (measured: freeing the rest fits the flight
+        # better and predicts another day's flight worse)
+        stay = set(held)
+        extra = []
+    names = [c for eq in _EQUATIONS.values() for c, _ in eq if c not in stay]
+    names += extra
+    x_t = np.array([_value_of(template, k) for k in names])
+    x0 = np.array([_value_of(airframe, k) for k in names])
+    rel_extra = dict(_OE_EXTRA)
+    prior_sd = np.array([rel_extra[k] * max(abs(x_t[i]), 1e-3) if k in rel_extra
+                         else _PRIOR_REL * _scale_of(k, x_t[i], x_t[i]) for i, k in enumerate(names)])
+    w_ev, _ = _wind_evidence(flight)
+    w0 = np.zeros(3) if w_ev is None else np.asarray(w_ev, float)
+    use_pitot = "Va" in problem.channels
+    nu0 = np.concatenate([w0, [1.0]])
+    nc = len(names)
+    x0 = np.concatenate([x0, nu0])
+    xs = np.concatenate([0.05 * prior_sd, [0.3, 0.3, 0.1, 0.01]])
+    free = np.ones(x0.size, bool)
+    # a steady vertical wind over a whole flight is not physical (contracts: |wd| <= 2 m/s
+    # and rarely more than a few tenths): as a free nuisance it would soak up lift and
+    # thrust errors, so identification keeps it at zero
+    x0[nc + 2] = 0.0
+    free[nc + 2] = False
+    if not use_pitot:
+        free[-1] = False
+
+    def rows_of(x):
+        return x[:, :nc], x[:, nc:]
+
+    # prior weight from the residual level at the start (structural misfit inflates the
+    # data's apparent information; the prior must keep its say)
+    r_start = _oe_residuals(problem, airframe, names, x0[None, :nc], x0[None, nc:])[0]
+    s2 = max(float(np.mean(r_start**2)), 1.0)
+    tau = _effective_tau(r_start)
+    prior_w = 1.0 / (prior_sd * math.sqrt(s2 * tau))
+
+    def run(free: np.ndarray, x_start: np.ndarray, nfev: int):
+        """One Gauss-Newton fit of the ``free`` columns from ``x_start``; (x, f0, Jm, shape,
+        cost at the start, columns fitted)."""
+        cache: dict = {}
+        fidx = np.flatnonzero(free)
+
+        def full(xf):
+            x = x_start.copy()
+            x[fidx] = xf
+            return x
+
+        def both(xf):
+            key = tuple(np.round(xf, 12))
+            if key in cache:
+                return cache[key]
+            x = full(xf)
+            h = 0.5 * xs[fidx]
+            rows = np.repeat(x[None], fidx.size + 1, axis=0)
+            for i, j in enumerate(fidx):
+                rows[1 + i, j] += h[i]
+            r = _oe_residuals(problem, airframe, names, *rows_of(rows))
+            f0 = r[0].ravel()
+            Jm = np.stack([(r[1 + i].ravel() - f0) / h[i] for i in range(fidx.size)], axis=1)
+            pr = np.zeros(fidx.size)
+            Jp = np.zeros((fidx.size, fidx.size))
+            for i, j in enumerate(fidx):
+                if j < nc:
+                    pr[i] = (x[j] - x_t[j]) * prior_w[j]
+                    Jp[i, i] = prior_w[j]
+            cache.clear()
+            cache[key] = (np.concatenate([f0, pr]), np.vstack([Jm, Jp]), r.shape[1:], f0, Jm)
+            return cache[key]
+
+        lo = np.full(fidx.size, -np.inf)
+        hi = np.full(fidx.size, np.inf)
+        for i, j in enumerate(fidx):
+            if j < nc and names[j] == "geometry.e":  # an Oswald factor is a fraction, physically
+                lo[i], hi[i] = 0.2, 3.0
+            elif j < nc and names[j] in ("propulsion.V_max", "propulsion.thrust_gain"):
+                lo[i], hi[i] = 0.05 * x_t[j], 20.0 * x_t[j]
+            if j == x0.size - 1:
+                lo[i], hi[i] = 0.5, 1.5
+        x_init = np.clip(x_start[fidx], lo + 1e-9, hi - 1e-9)
+        f_start = both(x_init)[3]
+        res = optimize.least_squares(lambda x: both(x)[0], x_init, jac=lambda x: both(x)[1],
+                                     bounds=(lo, hi), x_scale=xs[fidx] * 4, max_nfev=nfev,
+                                     method="trf", xtol=1e-4, ftol=1e-5)
+        _, _, shape, f0, Jm = both(res.x)
+        return full(res.x), f0, Jm, shape, float(f_start @ f_start), fidx
+
+    def classify(x_best, f0, Jm, shape, fidx):
+        W, n, m = shape
+        prior_info = np.array([prior_w[j] ** 2 if j < nc else 0.0 for j in fidx])
+        sd_f = np.sqrt(_oe_covariance(Jm, f0, W, n, m, prior_info))
+        ok, weak, wrong = {}, {}, {}
+        for i, j in enumerate(fidx):
+            if j >= nc:
+                continue
+            k, v = names[j], float(x_best[j])
+            sign = _SIGN.get(k)
+            if sign is not None and np.sign(v) != sign:
+                wrong[j] = f"output error gave {v:+.3g}, the wrong sign: template value kept"
+            elif sd_f[i] > MAX_REL_SIGMA * _scale_of(k, x_t[j], v) or sd_f[i] > 0.5 * prior_sd[j]:
+                weak[j] = (v, float(sd_f[i]))
+            else:
+                ok[j] = (v, float(sd_f[i]))
+        return ok, weak, wrong
+
+    nfev = max_nfev or OE_MAX_NFEV
+    x_best, f0, Jm, shape, cost0, fidx = run(free, x0, nfev)
+    cost1 = float(f0 @ f0)
+    info = {"output_error_cost_before": round(cost0 / f0.size, 2),
+            "output_error_cost_after": round(cost1 / f0.size, 2), "windows": int(problem.starts.size)}
+    if not cost1 < 0.98 * cost0:
+        info["output_error"] = "not accepted (no improvement over equation error)"
+        return airframe, values, sigma, info
+    ok, weak, wrong = classify(x_best, f0, Jm, shape, fidx)
+    # A term of the wrong physical sign goes back to the template's value, fixed, and the rest
+    # is refitted without it. Terms the flight does not resolve keep their jointly fitted
+    # value, flagged: with a template of another mass or size the coefficients that fit are
+    # legitimately far from the template's (the SITL plane weighs 2 kg, the Aerosonde
+    # template 11 kg: its thrust scale comes out at ~5, its side force derivative at ~-13).
+    far = set(wrong)
+    if far:
+        free2 = free.copy()
+        x2 = x_best.copy()
+        for j in far:
+            free2[j] = False
+            x2[j] = x_t[j]
+        x_best, f0, Jm, shape, _, fidx = run(free2, x2, max(4, nfev // 2))
+        info["output_error_cost_after"] = round(float(f0 @ f0) / f0.size, 2)
+        ok, weak2, wrong2 = classify(x_best, f0, Jm, shape, fidx)
+        for j in far:
+            held[names[j]] = wrong[j]
+        weak, wrong = weak2, wrong2
+        for j, why in wrong.items():  # a second wrong sign: template value, no third pass
+            x_best[j] = x_t[j]
+            held[names[j]] = why
+    else:
+        for j, why in wrong.items():
+            x_best[j] = x_t[j]
+            held[names[j]] = why
+    for j, (v, sd) in weak.items():
+        held[names[j]] = (f"not resolved by the flight: {v:+.4g} +- {sd:.2g} (template {x_t[j]:+.4g}); "
+                          "the jointly fitted value is written, weakly determined")
+    new_vals = {names[j]: v for j, (v, _) in ok.items()}
+    new_sig = {names[j]: sd for j, (_, sd) in ok.items()}
+    for k in new_vals:
+        held.pop(k, None)
+    info["output_error"] = "accepted"
+    info["wind_ned"] = [round(float(v), 2) for v in x_best[nc:nc + 3]]
+    if use_pitot:
+        info["airspeed_sensor_gain"] = round(float(x_best[-1]), 4)
+    # every fitted value goes into the airframe (the prior-dominated ones too: the fit is joint)
+    af = _apply(airframe, {k: float(x_best[j]) for j, k in enumerate(names)})
+    return af, new_vals, new_sig, info
+
+
+# ------------------------------------------------------------------------------- public
 
 
 def identify_from_flight(flight: Flight, template: Airframe, source: str = "",
                          output_error: bool = True) -> Identified:
-    """Equation-error estimates of the template's aerodynamic coefficients from ``flight``."""
-    data = equation_error_data(flight, template)
-    n = data["1"].size
-    if n < 50:
-        from companiond.diagnose.flight import RecordingUnusable
+    """Identify ``template``'s aerodynamic coefficients from ``flight``.
 
-        raise RecordingUnusable(f"{flight.path}: too few airborne samples with accelerations to identify")
+    Parameters
+    ----------
+    flight : a healthy flight (flight.load_flight), with accelerometer data.
+    template : airframe whose mass, inertia, geometry, propulsion and servo map are taken as
+        known; its coefficients start the fit and stay where the flight does not resolve them.
+    source : name of the recording for the comments.
+    output_error : refine on windowed simulations after the equation error.
+
+    Raises
+    ------
+    RecordingUnusable : too few airborne samples with accelerations.
+    """
+    values, sigma, r2, held, n, fc = _equation_error(flight, template)
     A = template.aero
-    values, sigma, r2 = {}, {}, {}
-    for y_name, terms in _EQUATIONS.items():
-        y = data[y_name].copy()
-        free = []
-        for coeff, reg in terms:
-            x = data[reg]
-            if reg == "1" or np.std(x) >= _MIN_SPREAD[reg]:
-                free.append((coeff, reg))
-            else:
-                y = y - getattr(A, coeff) * x  # not excited: keep the template's value
-        good = np.isfinite(y) & np.all([np.isfinite(data[r]) for _, r in free], axis=0)
-        # robust: drop the worst 2 % (spikes of differentiated gyros)
-        X = np.column_stack([data[r][good] for _, r in free])
-        yy = y[good]
-        theta, *_ = np.linalg.lstsq(X, yy, rcond=None)
-        e = yy - X @ theta
-        keep = np.abs(e) <= np.percentile(np.abs(e), 98)
-        theta, *_ = np.linalg.lstsq(X[keep], yy[keep], rcond=None)
-        e = yy[keep] - X[keep] @ theta
-        s2 = float(e @ e) / max(keep.sum() - len(free), 1)
-        cov = np.linalg.pinv(X[keep].T @ X[keep]) * s2 * _tau(e)
-        for i, (coeff, _) in enumerate(free):
-            values[coeff] = float(theta[i])
-            sigma[coeff] = float(np.sqrt(max(cov[i, i], 0.0)))
-        sst = float(np.sum((yy[keep] - yy[keep].mean()) ** 2)) or 1e-12
-        r2[y_name] = 1.0 - float(e @ e) / sst
-    # never accept an unstable or sign-flipped derivative: keep the template's then
-    guards = {"C_m_alpha": lambda v: v < 0, "C_m_q": lambda v: v < 0, "C_ell_p": lambda v: v < 0,
-              "C_n_r": lambda v: v < 0, "C_L_alpha": lambda v: 1.0 < v < 10.0, "C_n_beta": lambda v: v > 0}
-    for k, ok in guards.items():
-        if k in values and not ok(values[k]):
-            values.pop(k)
-            sigma.pop(k)
-    # an estimate far from the template with a large uncertainty is noise, not a coefficient
-    for k in list(values):
-        t = float(getattr(A, k))
-        far = abs(values[k] - t) > 5.0 * max(abs(t), 0.02)
-        if far or sigma[k] > max(0.5 * abs(values[k]), 0.01 if k.endswith("_0") else 0.05):
-            values.pop(k)
-            sigma.pop(k)
     airframe = dataclasses.replace(template, aero=dataclasses.replace(A, **values),
                                    name=f"{template.name}-identified")
-    if output_error:
-        airframe, values, sigma = _output_error(flight, airframe, values, sigma)
-    return Identified(airframe, values, sigma, r2, n, source or Path(flight.path).name)
-
-
-#: Output-error refinement: the parameter columns and the coefficients they correct. The
-#: equation error cannot resolve fast modes (the Aerosonde's roll subsidence is ~0.04 s, two
-#: samples at 50 Hz), so damping, control power and stiffness are refined on the responses.
-_OE_TERMS = (
-    ("gain_a", ("C_ell_delta_a", "C_n_delta_a", "C_Y_delta_a"), "scale"),
-    ("gain_e", ("C_m_delta_e", "C_L_delta_e"), "scale"),
-    ("gain_r", ("C_n_delta_r", "C_ell_delta_r", "C_Y_delta_r"), "scale"),
-    ("dC_ell_p", ("C_ell_p",), "add"), ("dC_m_q", ("C_m_q",), "add"), ("dC_n_r", ("C_n_r",), "add"),
-    ("dC_ell_0", ("C_ell_0",), "add"), ("dC_m_0", ("C_m_0",), "add"), ("dC_n_0", ("C_n_0",), "add"),
-    ("dC_m_alpha", ("C_m_alpha",), "add"), ("dC_ell_beta", ("C_ell_beta",), "add"),
-    ("dC_n_beta", ("C_n_beta",), "add"),
-)
-
-
-def _output_error(flight: Flight, airframe: Airframe, values: dict, sigma: dict):
-    from companiond.diagnose.catalog import CatalogEntry, Param
-    from companiond.diagnose.explain import _fit_candidate, build_problem
-    from companiond.diagnose.model import nominal_params
-
-    A = airframe.aero
-    params = []
-    for col, coeffs, kind in _OE_TERMS:
-        ref = abs(float(getattr(A, coeffs[0]))) or 0.01
-        if kind == "scale":
-            params.append(Param(col, col, 0.05, 0.2, 5.0, 0.2, 5.0, "-", 0.0, 1.0))
-        else:
-            step = 0.05 * ref if not coeffs[0].endswith("_0") else 0.002
-            lim = 3 * ref if not coeffs[0].endswith("_0") else 0.1
-            params.append(Param(col, col, step, -lim, lim, -lim, lim, "-"))
-    entry = CatalogEntry("identify", None, tuple(params), "")
-    problem = build_problem(flight, airframe, max_windows=40)
-    base = nominal_params(airframe)
-    x0 = np.array([p.nominal for p in params])
-    cand = _fit_candidate(problem, base, (entry,), x0, None, max_nfev=15)
-    cost0 = float(np.sum(problem.residuals(base[None]) ** 2))
-    if not cand.cost < cost0:
-        return airframe, values, sigma
-    changes = {}
-    for (_col, coeffs, kind), v, s in zip(_OE_TERMS, cand.values, cand.sigma, strict=True):
-        for k in coeffs:
-            old = float(getattr(A, k))
-            new = old * v if kind == "scale" else old + v
-            changes[k] = new
-            values[k] = new
-            sd = abs(old) * s if kind == "scale" else s
-            sigma[k] = float(np.hypot(sigma.get(k, 0.0) if kind == "scale" else 0.0, sd))
-    return dataclasses.replace(airframe, aero=dataclasses.replace(A, **changes)), values, sigma
+    method = {"equation_error": f"filtered least squares, {fc:.1f} Hz zero-phase Butterworth; "
+                                "Morelli-Klein coloured-residual covariance",
+              "output_error": "not run"}
+    if output_error and values:
+        airframe, values, sigma, info = _output_error(flight, template, airframe, values, sigma, held)
+        method.update(info)
+    for k in values:
+        held.pop(k, None)
+    return Identified(airframe, values, sigma, r2, n, source or Path(flight.path).name, held, method)
 
 
 def identify_airframe(path: str | Path, template: Airframe, progress=None) -> Identified:
-    """Read ``path`` and identify ``template``'s coefficients from it."""
+    """Read ``path`` (``FILE@START:END`` for a part) and identify ``template``'s coefficients."""
     flight = load_flight(path, template)
     if progress:
         progress(f"equation error on {int(flight.airborne.sum())} airborne samples")
-    return identify_from_flight(flight, template, Path(path).name)
+    return identify_from_flight(flight, template, Path(str(path)).name)

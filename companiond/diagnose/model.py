@@ -132,6 +132,9 @@ class FlightArrays:
     Va: np.ndarray
     accel_b: np.ndarray
     input_hold: bool = True  # commands held between samples (a log at the loop rate)
+    #: ``(K, 9)`` reconstructed ``phi, theta, psi, p, q, r, vn, ve, vd`` to start the windows
+    #: from (flight-path reconstruction: less noisy than the raw samples); None: the recording
+    init_state: np.ndarray | None = None
 
     @property
     def dt(self) -> float:
@@ -275,8 +278,12 @@ def simulate_windows(
             measured[c][..., sensor_cols] = shifted
     measured = measured.reshape(N, n_steps + 1, -1)
 
-    # --- initial states from the (shifted) recording
-    m0 = measured[:, 0, :]
+    # --- initial states from the (shifted) recording, or its reconstruction when given
+    m0 = measured[:, 0, :].copy()
+    if flight.init_state is not None:
+        init = flight.init_state[starts]  # (W, 9)
+        m0[:, 0:6] = np.tile(init[:, 0:6], (C, 1))
+        m0[:, 7:10] = np.tile(init[:, 6:9], (C, 1))
     phi0, theta0, psi0 = m0[:, 0], m0[:, 1], m0[:, 2]
     quat0 = quaternion_from_euler(phi0, theta0, psi0)
     R0 = R_ned_b_from_quaternion(quat0)

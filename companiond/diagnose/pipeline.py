@@ -314,8 +314,8 @@ def _sparse_residual_terms(problem: Problem, max_terms: int = 3) -> list[str]:
     from companiond.diagnose.identify import _EQUATIONS, equation_error_data
 
     try:
-        d = equation_error_data(problem.flight, problem.airframe)
-    except Exception:  # no accelerations in the recording: nothing to regress
+        d = equation_error_data(problem.flight, problem.airframe)  # empty without accelerometers
+    except (ValueError, np.linalg.LinAlgError):  # a segment too short to filter, a singular fit
         return []
     if d["1"].size < 100:
         return []
@@ -365,7 +365,7 @@ def diagnose_flight(flight: Flight, airframe: Airframe, airframe_name: str, prog
     if progress:
         progress(f"{problem.starts.size} windows of {problem.window_s:.1f} s, channels "
                  + " ".join(problem.channels))
-    fit0, score0, _ = fit_metrics(problem, nominal)
+    fit0, score0, raw0 = fit_metrics(problem, nominal)
     mismatch = _locate(problem, nominal)
     ex = explain(problem, max_effects=max_effects, progress=progress)
     structural_pre = float(ex.final_cost / ex.n_samples) >= STRUCTURAL_RATIO
@@ -397,7 +397,7 @@ def diagnose_flight(flight: Flight, airframe: Airframe, airframe_name: str, prog
         else:
             _, sa, _ = fit_metrics(problem, dec.candidate.apply(theta))
             findings.append(_finding(dec, score_prev, sa, flight))
-    fit1, score1, _ = fit_metrics(problem, theta)
+    fit1, score1, raw1 = fit_metrics(problem, theta)
     structural = _structural_finding(problem, theta, score1, fit1)
     if structural is not None:
         findings.insert(0, structural)
@@ -430,9 +430,33 @@ def diagnose_flight(flight: Flight, airframe: Airframe, airframe_name: str, prog
             "cost_to_noise_before": round(ex.baseline_cost / ex.n_samples, 2),
             "cost_to_noise_after": round(ex.final_cost / ex.n_samples, 2),
             "model_evaluations": int(problem.evals),
+            # the residual in physical units beside the noise it is measured against: a
+            # nearly noise-free recording (SITL) makes "x noise" large for small errors
+            "units": {c: _UNITS[c] for c in problem.channels},
+            "noise_estimated": {c: _round_sig(flight.noise.get(c, float("nan"))) for c in problem.channels},
+            "noise_used": {c: _round_sig(float(s)) for c, s in zip(problem.channels, problem.scale,
+                                                                  strict=True)},
+            "residual_rms_before": _rms_by_channel(problem, raw0),
+            "residual_rms_after": _rms_by_channel(problem, raw1),
         },
     }
     return Diagnosis(doc, flight, problem, ex, nominal, theta)
+
+
+def _round_sig(v: float, digits: int = 3) -> float | None:
+    if not np.isfinite(v):
+        return None
+    return float(f"{v:.{digits}g}")
+
+
+def _rms_by_channel(problem: Problem, raw: np.ndarray) -> dict[str, float | None]:
+    """RMS of the windowed residual per compared channel [the channel's SI unit]."""
+    out = {}
+    for c in problem.channels:
+        e = raw[..., OUTPUT_CHANNELS.index(c)]
+        e = e[np.isfinite(e)]
+        out[c] = _round_sig(float(np.sqrt(np.mean(e**2)))) if e.size else None
+    return out
 
 
 def diagnose_recording(path: str | Path, airframe: Airframe, airframe_name: str | None = None,
@@ -460,11 +484,15 @@ def summary_text(doc: dict) -> str:
                          + f["explanation"])
     else:
         lines.append("no significant finding: the model explains the recording to its noise level")
-    lines.append("fit per channel (R^2 before -> after):")
+    lines.append("fit per channel (R^2 before -> after; RMS residual after, and the noise it is "
+                 "weighed against):")
+    m = doc.get("method", {})
+    rms, noise, units = m.get("residual_rms_after", {}), m.get("noise_used", {}), m.get("units", {})
     for ch, v in doc["final"]["fit"].items():
         b = doc["baseline"]["fit"][ch]["r2"]
-        lines.append(f"  {ch:>5}: {b:7.3f} -> {v['r2']:7.3f}")
+        extra = ""
+        if rms.get(ch) is not None and noise.get(ch) is not None:
+            extra = f"   rms {rms[ch]:.3g} {units.get(ch, '')} (noise {noise[ch]:.3g})"
+        lines.append(f"  {ch:>5}: {b:7.3f} -> {v['r2']:7.3f}{extra}")
     return "\n".join(lines)
 
-
-_ = OUTPUT_CHANNELS
