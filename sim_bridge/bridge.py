@@ -7,11 +7,13 @@ diagram of the vehicle::
 
     endpoint.poll        companion / GCS messages arrive (handled at this vehicle time)
     ArduPlane.update     AHRS attitude + airspeed sensor + EKF-quality position -> servos
+    endpoint streams     every message due at this tick, stamped with its vehicle time:
+                         the attitude the outputs were computed from and the outputs
+                         (as ArduPlane sends them, in the loop that computed them)
     servo -> surfaces    the airframe's own servo mapping (SERVOn_* change what the FC
                          outputs; the airframe file says what the aircraft does with it)
     plant.step x n       physics at the plant's dt (the scenario's, 10 ms by default),
-                         sensors sampled after every plant step
-    endpoint streams     every message due at this tick, stamped with vehicle time
+                         then the sensors, for the next tick
 
 Time is the vehicle's alone: ``time_boot_ms`` of every message is the plant's clock. In
 lockstep (:meth:`SimBridge.advance`) the caller moves that clock, as fast as the CPU
@@ -231,19 +233,21 @@ class SimBridge:
         nav = self._nav_state(t, truth)
         out = self.fc.update(nav, self.loop_dt)
         self._outputs = out
-        delta = self._surfaces(out.servo_pwm)
-        for _ in range(self.substeps):
-            self.plant.step(delta)
-        # The sensors run at most at the loop rate (IMU and AHRS 50 Hz, GPS 5 Hz, ...), so
-        # they are sampled once per tick; their delay effects interpolate between ticks.
-        self._sample_sensors()
-        self.ticks += 1
-        t = self.time_s
-        truth = self.plant.truth
+        # ArduPlane sends its telemetry in the loop that computed the outputs (the fast
+        # tasks, then GCS::update_send): this tick's AHRS and the servo outputs just
+        # written, stamped with the tick's time. A logged servo value acts from its stamp on.
         self.endpoint.send_streams(t, lambda: self._telemetry(t, truth, out))
         if self._truth_file is not None and t + 1e-9 >= self._truth_next:
             self._truth_next = t + self._truth_period
             self._write_truth(t, truth)
+        delta = self._surfaces(out.servo_pwm)
+        for _ in range(self.substeps):
+            self.plant.step(delta)
+        # The sensors run at most at the loop rate (IMU and AHRS 50 Hz, GPS 5 Hz, ...), so
+        # they are sampled once per tick, for the next one; their delay effects interpolate
+        # between ticks.
+        self._sample_sensors()
+        self.ticks += 1
         for observer in self.observers:
             observer(self)
 

@@ -224,9 +224,10 @@ def parse_scenario(data: dict[str, Any], source: str = "<scenario>",
         raise ScenarioError(f"{source}: airframe: {exc}") from None
 
     t = top.table("origin")
-    origin = Origin(lat_deg=t.number("lat_deg", Origin.lat_deg, low=-90, high=90),
-                    lon_deg=t.number("lon_deg", Origin.lon_deg, low=-180, high=180),
-                    alt_m=t.number("alt_m", Origin.alt_m, low=-500, high=9000))
+    default = Origin()
+    origin = Origin(lat_deg=t.number("lat_deg", default.lat_deg, low=-90, high=90),
+                    lon_deg=t.number("lon_deg", default.lon_deg, low=-180, high=180),
+                    alt_m=t.number("alt_m", default.alt_m, low=-500, high=9000))
     t.done()
 
     t = top.table("seeds")

@@ -167,7 +167,7 @@ def test_guided_attitude_target_times_out(harness):
     # handled at the tick it was sent in; held GUIDED_TIMEOUT (3 s) after the last one
     # (NAV_CONTROLLER_OUTPUT at 25 Hz resolves the lapse to 40 ms)
     lapse = held[-1] - sent_at[-1]
-    assert 2.94 <= lapse <= 3.02, lapse
+    assert 2.94 <= lapse <= 3.02 + 1e-9, lapse
     after = [r for t, r in outs if t > held[-1] + 0.05]
     assert after and all(abs(r - 20.0) > 0.5 for r in after[:5])  # back to loitering
 
