@@ -1,14 +1,23 @@
 """Benchmark of ``companiond diagnose`` on concealed-effect recordings (issue 8).
 
-Generates (or reuses) a set of closed-loop recordings over two airframes (the built-in
-Aerosonde and companiond/diagnose/airframes/trainer.toml, a rescaled and perturbed
-aircraft), each with zero, one or two catalog effects (some near the noise floor, some
-starting mid-flight), diagnoses every one against its own airframe without reading the
-truth sidecar, and prints the detection rate, the false-positive rate, parameter and onset
-errors; then times a 5-minute 50 Hz recording.
+Flies (or reuses) a set of sim-bridge recordings (companiond.diagnose.generate: the bridge's
+ArduPlane emulation closed loop, a ground station flying GUIDED with test inputs, the
+bridge's own .tlog) over three airframes: the built-in Aerosonde,
+companiond/diagnose/airframes/trainer.toml (a rescaled, perturbed 3.6 kg trainer) and
+companiond/diagnose/airframes/uavart.toml (the UAV-ART's published mass, inertia and
+geometry). Each has zero, one or two catalog effects, some at 40 % magnitude (near the
+noise floor), some starting mid-flight. Every recording is diagnosed against its own
+airframe without its truth sidecar being read by the tool; the benchmark then compares.
+
+Printed: detection rate (the true effect and target are the top significant finding),
+false-positive rate (any significant finding on a no-effect recording), parameter errors
+(median / 90th percentile; wind as the error of the wind vector over its size), onset
+errors, all also per effect type; diagnosis times; and a 5-minute 50 Hz recording's
+diagnosis time (issue 8: under 60 s on this machine).
 
     /opt/venv/bin/python benchmarks/bench_diagnose.py [--n 50] [--dir /tmp/diag-bench] [--jobs 2]
-    /opt/venv/bin/python benchmarks/bench_diagnose.py --generate-only --dir DIR   # the generator CLI
+    /opt/venv/bin/python benchmarks/bench_diagnose.py --generate-only --dir DIR   # the set only
+    /opt/venv/bin/python benchmarks/bench_diagnose.py --score-only --dir DIR      # saved results
 
 Figures are printed, never asserted (STYLE.md: performance lives in benchmarks/).
 """
@@ -20,20 +29,23 @@ import json
 import os
 import sys
 import time
+from collections import defaultdict
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
-TRAINER = REPO / "companiond" / "diagnose" / "airframes" / "trainer.toml"
+AIRFRAMES = ("aerosonde", str(REPO / "companiond" / "diagnose" / "airframes" / "trainer.toml"),
+             str(REPO / "companiond" / "diagnose" / "airframes" / "uavart.toml"))
+DURATION_S = 60.0
 
 
 def _effect_menu(rng: np.random.Generator, weak: bool):
     from companiond.diagnose import ConcealedEffect as E
 
     s = 0.4 if weak else 1.0
-    menu = [
+    return [
         lambda: E("actuator_lag", str(rng.choice(["elevator", "aileron", "rudder"])),
                   {"tau_s": float(rng.uniform(0.04, 0.15) * (0.6 if weak else 1.0))}),
         lambda: E("actuator_delay", str(rng.choice(["elevator", "aileron"])),
@@ -54,25 +66,22 @@ def _effect_menu(rng: np.random.Generator, weak: bool):
         lambda: E("sensor_delay", None, {"delay_s": float(rng.uniform(0.04, 0.1))}),
         lambda: E("mass_error", None, {"mass_kg": -1.0}),  # filled per airframe below
     ]
-    return menu
 
 
-def _plan(n: int, seed: int = 2026):
+def plan(n: int, seed: int = 2026) -> list[dict]:
+    """The recordings: airframes in turn; per ten, two without an effect, one weak, two
+    starting mid-flight, one with a second effect, four plain."""
+    from companiond.model.airframe import load_airframe
+
     rng = np.random.default_rng(seed)
-    plan = []
+    out = []
     for i in range(n):
-        airframe = "aerosonde" if i % 2 == 0 else str(TRAINER)
+        airframe = AIRFRAMES[i % len(AIRFRAMES)]
         kind = i % 10
         effects = []
-        if kind in (0, 5):
-            pass  # no effect
-        else:
-            weak = kind == 3
-            menu = _effect_menu(rng, weak)
-            e = menu[int(rng.integers(len(menu)))]()
+        if kind not in (0, 5):
+            e = _effect_menu(rng, kind == 3)[int(rng.integers(12))]()
             if e.effect == "mass_error":
-                from companiond.model.airframe import load_airframe
-
                 m = load_airframe(airframe).mass.mass
                 e = type(e)("mass_error", None, {"mass_kg": float(m * rng.uniform(1.15, 1.3))})
             if kind in (4, 8):  # starts mid-flight
@@ -82,17 +91,17 @@ def _plan(n: int, seed: int = 2026):
                 e2 = _effect_menu(rng, False)[int(rng.integers(3))]()
                 if (e2.effect, e2.target) != (e.effect, e.target):
                     effects.append(e2)
-        plan.append({"name": f"rec{i:03d}", "airframe": airframe, "effects": effects, "seed": 100 + i})
-    return plan
+        out.append({"name": f"rec{i:03d}", "airframe": airframe, "effects": effects, "seed": 100 + i})
+    return out
 
 
 def _generate(item, folder: Path) -> Path:
     from companiond.diagnose import fly, write_recording
 
-    path = folder / f"{item['name']}.csv"
+    path = folder / f"{item['name']}.tlog"
     if not path.exists():
-        write_recording(fly(item["airframe"], item["effects"], duration_s=60.0, seed=item["seed"]), path,
-                        seed=item["seed"])
+        write_recording(fly(item["airframe"], item["effects"], duration_s=DURATION_S,
+                            seed=item["seed"]), path)
     return path
 
 
@@ -116,35 +125,103 @@ def _diagnose(args):
     return item["name"], doc, seconds
 
 
-def _score(plan, results):
-    truth_by = {p["name"]: p for p in plan}
-    n_eff = n_hit = n_clean = n_fp = 0
-    param_err, onset_err, wrong = [], [], []
+def param_errors(truth: dict, found: dict) -> dict[str, float]:
+    """Relative error of each true parameter; a wind as one vector |w_found - w| / |w|."""
+    if truth["effect"] == "wind":
+        w = np.array([truth["params"].get(k, 0.0) for k in ("wn", "we", "wd")])
+        f = np.array([found["params"].get(k, 0.0) for k in ("wn", "we", "wd")])
+        return {"wind": float(np.linalg.norm(f - w) / max(np.linalg.norm(w), 1e-9))}
+    return {k: abs(found["params"][k] - v) / abs(v) for k, v in truth["params"].items()
+            if v != 0 and k in found["params"]}
+
+
+def score(results, folder: Path) -> dict:
+    """Detection, false positives, parameter and onset errors, overall and per effect type."""
+    s = {"n_eff": 0, "n_hit": 0, "n_clean": 0, "n_fp": 0, "perr": [], "oerr": [], "misses": [],
+         "by_type": defaultdict(lambda: {"n": 0, "hit": 0, "perr": [], "oerr": []})}
     for name, doc, _ in results:
-        truth = json.loads((Path(doc["_dir"]) / f"{name}.truth.json").read_text())["effects"]
+        truth = json.loads((folder / f"{name}.truth.json").read_text())["effects"]
         sig = [f for f in doc["findings"] if f["significant"]]
         if not truth:
-            n_clean += 1
+            s["n_clean"] += 1
             if sig:
-                n_fp += 1
-                wrong.append((name, [(f["effect"], f["target"]) for f in sig]))
+                s["n_fp"] += 1
+                s["misses"].append((name, "false positive", [(f["effect"], f["target"]) for f in sig]))
             continue
-        n_eff += 1
-        t0 = truth[0]
+        s["n_eff"] += 1
+        first = truth[0]
+        t = s["by_type"][first["effect"]]
+        t["n"] += 1
         keys = [(f["effect"], f["target"]) for f in sig]
-        if keys and keys[0] in [(t["effect"], t["target"]) for t in truth]:
-            n_hit += 1
+        true_keys = [(e["effect"], e["target"]) for e in truth]
+        if keys and keys[0] in true_keys:
+            s["n_hit"] += 1
+            t["hit"] += 1
             top = sig[0]
-            t = next(t for t in truth if (t["effect"], t["target"]) == keys[0])
-            for k, v in t["params"].items():
-                if abs(v) > 0.3 and k in top["params"]:
-                    param_err.append(abs(top["params"][k] - v) / abs(v))
-            if t["onset_s"] is not None and top["t_start_s"] is not None:
-                onset_err.append(abs(top["t_start_s"] - t["onset_s"]))
+            hit = truth[true_keys.index(keys[0])]
+            t_hit = s["by_type"][hit["effect"]] if hit is not first else t
+            errs = param_errors(hit, top)
+            s["perr"] += list(errs.values())
+            t_hit["perr"] += list(errs.values())
+            if hit["onset_s"] is not None:
+                err = abs(top["t_start_s"] - hit["onset_s"]) if top["t_start_s"] is not None else np.inf
+                s["oerr"].append(err)
+                t_hit["oerr"].append(err)
         else:
-            wrong.append((name, t0["effect"], t0["target"], keys))
-    _ = truth_by
-    return n_eff, n_hit, n_clean, n_fp, param_err, onset_err, wrong
+            onset = f" from {first['onset_s']:.1f} s" if first["onset_s"] is not None else ""
+            s["misses"].append((name, f"{first['effect']}/{first['target']} {first['params']}{onset}",
+                                [(f["effect"], f["target"], f["params"]) for f in sig[:2]]))
+    return s
+
+
+def _pct(values, q) -> str:
+    return f"{np.percentile(values, q):.1%}" if values else "-"
+
+
+def report(results, folder: Path, wall_s: float) -> None:
+    s = score(results, folder)
+    print(f"recordings: {len(results)} ({s['n_eff']} with effects, {s['n_clean']} without), "
+          f"{DURATION_S:.0f} s at 50 Hz each, airframes: "
+          f"{', '.join(Path(a).stem for a in AIRFRAMES)}; wall time {wall_s:.0f} s")
+    print(f"detection rate (true effect and target are the top significant finding): "
+          f"{s['n_hit']}/{s['n_eff']} = {s['n_hit'] / max(s['n_eff'], 1):.0%}")
+    print(f"false-positive rate (significant finding on a no-effect recording): "
+          f"{s['n_fp']}/{s['n_clean']} = {s['n_fp'] / max(s['n_clean'], 1):.0%}")
+    if s["perr"]:
+        print(f"parameter error of detected effects: median {_pct(s['perr'], 50)}, 90th percentile "
+              f"{_pct(s['perr'], 90)}, max {max(s['perr']):.1%}, within 25 %: "
+              f"{np.mean(np.array(s['perr']) < 0.25):.0%}")
+    if s["oerr"]:
+        print(f"onset error: median {np.median(s['oerr']):.2f} s, max {np.max(s['oerr']):.2f} s, "
+              f"within 2 s: {np.mean(np.array(s['oerr']) < 2.0):.0%}")
+    print("per effect type (first concealed effect): detected / n, parameter error median / 90th, "
+          "onset error max")
+    for name, t in sorted(s["by_type"].items()):
+        onset = f", onset max {max(t['oerr']):.2f} s" if t["oerr"] else ""
+        print(f"  {name:24s} {t['hit']}/{t['n']}   {_pct(t['perr'], 50)} / {_pct(t['perr'], 90)}{onset}")
+    times = [r[2] for r in results]
+    print(f"diagnosis time per {DURATION_S:.0f} s recording: median {np.median(times):.1f} s, "
+          f"max {np.max(times):.1f} s")
+    for m in s["misses"]:
+        print("  miss:", *m)
+
+
+def long_recording(folder: Path) -> None:
+    """Time one 5-minute 50 Hz recording (issue 8: under 60 s on 2 cores)."""
+    from companiond.diagnose import ConcealedEffect as E
+    from companiond.diagnose import diagnose_recording, fly, write_recording
+    from companiond.model.airframe import load_airframe
+
+    path = folder / "long_5min.tlog"
+    if not path.exists():
+        write_recording(fly("aerosonde", [E("actuator_lag", "elevator", {"tau_s": 0.08})],
+                            duration_s=300.0, seed=77), path)
+    t0 = time.monotonic()
+    doc = diagnose_recording(path, load_airframe("aerosonde")).document
+    top = next((f"{f['effect']}/{f['target']} {f['params']}" for f in doc["findings"]
+                if f["significant"]), "none")
+    print(f"5-minute 50 Hz recording (elevator lag 80 ms): diagnosed in {time.monotonic() - t0:.1f} s "
+          f"(CPU count {os.cpu_count()}); top finding {top}")
 
 
 def main(argv=None) -> int:
@@ -159,78 +236,31 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     folder = Path(args.dir)
     folder.mkdir(parents=True, exist_ok=True)
-    plan = _plan(args.n)
+    items = plan(args.n)
     if args.generate_only:
-        for item in plan:
+        for item in items:
             print(_generate(item, folder))
         return 0
     t0 = time.monotonic()
     results = []
     if args.score_only:
-        for p in plan:
+        for p in items:
             f = folder / f"{p['name']}.diagnosis.json"
             if f.exists():
                 saved = json.loads(f.read_text())
-                saved["doc"]["_dir"] = str(folder)
                 results.append((p["name"], saved["doc"], saved["seconds"]))
-        plan = [p for p in plan if (folder / f"{p['name']}.diagnosis.json").exists()]
         args.skip_long = True
     else:
-        results = _run(plan, folder, args.jobs)
-    _report(plan, results, t0)
+        with ProcessPoolExecutor(max_workers=args.jobs) as pool:
+            for name, doc, dt in pool.map(_diagnose, [(p, folder) for p in items]):
+                results.append((name, doc, dt))
+                print(f"{name}: {dt:5.1f} s  " + ", ".join(
+                    f"{f['effect']}/{f['target']}" for f in doc["findings"] if f["significant"]),
+                    file=sys.stderr)
+    report(results, folder, time.monotonic() - t0)
     if not args.skip_long:
-        _long(folder)
+        long_recording(folder)
     return 0
-
-
-def _run(plan, folder, jobs):
-    results = []
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
-        for name, doc, dt in pool.map(_diagnose, [(p, folder) for p in plan]):
-            doc["_dir"] = str(folder)
-            results.append((name, doc, dt))
-            print(f"{name}: {dt:5.1f} s  " + ", ".join(
-                f"{f['effect']}/{f['target']}" for f in doc["findings"] if f["significant"]), file=sys.stderr)
-    return results
-
-
-def _report(plan, results, t0):
-    n_eff, n_hit, n_clean, n_fp, perr, oerr, wrong = _score(plan, results)
-    print(f"recordings: {len(results)} ({n_eff} with effects, {n_clean} without), "
-          f"airframes: aerosonde, trainer; wall time {time.monotonic() - t0:.0f} s")
-    print(f"detection rate (true effect is the top significant finding): {n_hit}/{n_eff} = "
-          f"{n_hit / max(n_eff, 1):.0%}")
-    print(f"false-positive rate (significant finding on a no-effect recording): {n_fp}/{n_clean} = "
-          f"{n_fp / max(n_clean, 1):.0%}")
-    if perr:
-        print(f"parameter error of detected effects: median {np.median(perr):.1%}, "
-              f"90th percentile {np.percentile(perr, 90):.1%}, "
-              f"within 25 %: {np.mean(np.array(perr) < 0.25):.0%}")
-    if oerr:
-        print(f"onset error: median {np.median(oerr):.2f} s, max {np.max(oerr):.2f} s")
-    print(f"diagnosis time per 60 s recording: median {np.median([r[2] for r in results]):.1f} s")
-    for w in wrong:
-        print("  miss:", w)
-
-
-def _long(folder: Path) -> None:
-    """Time one 5-minute 50 Hz recording (issue 8: under 60 s on 2 cores)."""
-    if True:
-        from companiond.diagnose import ConcealedEffect as E
-        from companiond.diagnose import diagnose_recording, fly, write_recording
-        from companiond.model.airframe import load_airframe
-
-        long_path = folder / "long_5min.csv"
-        if not long_path.exists():
-            write_recording(fly("aerosonde", [E("actuator_lag", "elevator", {"tau_s": 0.08})],
-                                duration_s=300.0, seed=77), long_path)
-        t1 = time.monotonic()
-        doc = diagnose_recording(long_path, load_airframe("aerosonde")).document
-        print(f"5-minute 50 Hz recording: diagnosed in {time.monotonic() - t1:.1f} s "
-              f"(CPU count {os.cpu_count()}); top finding "
-              + next((f"{f['effect']}/{f['target']} {f['params']}" for f in doc["findings"]
-                      if f["significant"]),
-                     "none"))
 
 
 if __name__ == "__main__":

@@ -2,7 +2,9 @@
 
 Two kinds of test: for every catalog parameter, a candidate that explains the mismatch
 but sits past its bound is refused by the decision rule; and whole recordings built to tempt
-the estimator past a bound (a pitot reading 0.35 x the airspeed, a different aircraft).
+the estimator past a bound (a pitot reading 0.35 x the airspeed, a different aircraft),
+flown by the sim bridge (companiond.diagnose.generate) and read as its tlog or as the same
+log exported to contract CSV.
 """
 
 from __future__ import annotations
@@ -63,7 +65,7 @@ def _no_implausible_claim(doc):
 def test_a_broken_pitot_is_not_reported_as_a_scale(tmp_path):
     # a pitot at 0.35 x the airspeed tempts airspeed_sensor_scale below its 0.5 bound
     path = write_recording(fly("aerosonde", [E("airspeed_sensor_scale", None, {"gain": 0.35})],
-                               duration_s=30.0, seed=6), tmp_path / "pitot035.csv")
+                               duration_s=30.0, seed=6), tmp_path / "pitot035.tlog")
     doc = diagnose_recording(path, AF, "aerosonde").document
     _no_implausible_claim(doc)
     assert not [f for f in doc["findings"] if f["significant"] and f["effect"] == "airspeed_sensor_scale"]
@@ -71,7 +73,7 @@ def test_a_broken_pitot_is_not_reported_as_a_scale(tmp_path):
 
 def test_a_different_aircraft_is_structural_mismatch(tmp_path):
     trainer = load_airframe(TRAINER)
-    path = write_recording(fly(trainer, (), duration_s=30.0, seed=7), tmp_path / "trainer.csv")
+    path = write_recording(fly(trainer, (), duration_s=30.0, seed=7), tmp_path / "trainer.tlog")
     doc = diagnose_recording(path, AF, "aerosonde").document
     _no_implausible_claim(doc)
     structural = [f for f in doc["findings"] if f["effect"] == "other" and f["target"] == "airframe"]

@@ -18,8 +18,11 @@ starts at window ``s``). The best ``s`` is a change-point estimate of the onset.
 
 *Refinement.* The best few candidates are fitted with ``scipy.optimize.least_squares``
 (Jacobian by batched finite differences); an onset is then refined on a 0.1 s grid around
-the change point. The Cramer-Rao bound ``s^2 (J^T J)^-1``, inflated by the residuals'
-correlation time, gives the uncertainty.
+the change point (the centre of the interval of onsets the data cannot tell apart). A lag
+or a transport delay is compared with the other form on the same channel by the global
+minimum of each one's cost over the same windows (their linearised screening gains are
+nearly identical, so only the data can choose). The Cramer-Rao bound ``s^2 (J^T J)^-1``,
+inflated by the residuals' correlation time, gives the uncertainty.
 
 *Selection* (stepwise, as SIDPAC's): the candidate with the largest significant reduction
 enters if an F-test on the effective number of independent samples rejects "no effect" at
@@ -234,6 +237,22 @@ class Candidate:
                 i += 1
         return bad
 
+    def below_resolution(self, sample_interval_s: float) -> list[str]:
+        """Time parameters (lags, delays) shorter than half the recording's sample interval.
+
+        A log samples the command and the response only every ``sample_interval_s``; where
+        the command went between two samples is a guess (held or interpolated), and a time
+        shift under half an interval is as well explained by that guess as by physics.
+        """
+        short = []
+        i = 0
+        for e in self.entries:
+            for p in e.params:
+                if p.unit == "s" and abs(self.values[i] - p.nominal) < 0.5 * sample_interval_s:
+                    short.append(f"{p.json_name} {self.values[i] * 1e3:.0f} ms")
+                i += 1
+        return short
+
     def below_floor(self) -> bool:
         """True when every parameter is closer to nominal than its detectability floor."""
         i = 0
@@ -433,14 +452,93 @@ def _refine_onset(problem: Problem, base: np.ndarray, cand: Candidate, t_guess: 
         rows.append(c.apply(base))
     costs = _cost(problem.residuals(np.array(rows)))
     i = int(np.argmin(costs))
-    t_best = float(grid[i])
-    # onset uncertainty from the cost curve: where it rises by the noise-scaled unit
+    # The onset's profile cost is flat where the data cannot see the effect (an actuator
+    # effect is invisible while its surface does not move): every onset in the interval
+    # around the minimum whose cost stays within the noise-scaled unit explains the data
+    # equally well. Its centre is the estimate, a quarter of its width the uncertainty;
+    # for a sharp minimum that is the minimum itself.
     s2 = costs[i] / max(problem.starts.size * problem.n_steps * len(problem.channels), 1)
-    near = grid[costs <= costs[i] + 4.0 * s2 * 10]
-    spread = float((near.max() - near.min()) / 4.0) if near.size > 1 else 0.05
+    within = costs <= costs[i] + 4.0 * s2 * 10
+    j0, j1 = i, i
+    while j0 > 0 and within[j0 - 1]:
+        j0 -= 1
+    while j1 < grid.size - 1 and within[j1 + 1]:
+        j1 += 1
+    t_best = float(0.5 * (grid[j0] + grid[j1]))
+    spread = float((grid[j1] - grid[j0]) / 4.0) if j1 > j0 else 0.05
     refit = _fit_candidate(problem, base, cand.entries, cand.values, t_best)
     refit.onset_sigma_s = max(spread, 0.05)
     return refit
+
+
+#: Effects that differ only in the form of one actuator's dynamics. To first order in the
+#: parameter their responses are the same (1 / (1 + tau s) and e^(-T s) both start as
+#: 1 - tau s), so the screening's linearised gains cannot rank them: the data must.
+_DYNAMIC_SIBLING = {"actuator_lag": "actuator_delay", "actuator_delay": "actuator_lag"}
+_PROFILE_POINTS = 21
+
+
+def _profile(problem: Problem, base: np.ndarray, entry: CatalogEntry, onset_s: float | None,
+             hi: float) -> tuple[float, float]:
+    """Global minimum of the cost over a one-parameter entry on ``[0, hi]``: a batched grid,
+    then a parabola through the best point and its neighbours. Returns (value, cost).
+
+    A transport delay's cost is only piecewise smooth in the delay (the commands are
+    interpolated between samples), so a local fit from the screening's step can stop short;
+    the grid sees the whole curve.
+    """
+    prm = entry.params[0]
+    grid = np.linspace(0.0, hi, _PROFILE_POINTS)
+    rows = []
+    for v in grid:
+        th = base.copy()
+        th[param_index(prm.column)] = v
+        if onset_s is not None:
+            th[param_index("onset")] = onset_s
+        rows.append(th)
+    costs = _cost(problem.residuals(np.array(rows)))
+    i = int(np.argmin(costs))
+    v = float(grid[i])
+    if 0 < i < grid.size - 1:
+        c0, c1, c2 = costs[i - 1], costs[i], costs[i + 1]
+        curv = c0 - 2 * c1 + c2
+        if curv > 0:
+            v = float(grid[i] + 0.5 * (c0 - c2) / curv * (grid[1] - grid[0]))
+    return v, float(costs[i])
+
+
+def _lag_or_delay(problem: Problem, base: np.ndarray, cand: Candidate) -> Candidate:
+    """Of a lag and a transport delay on the candidate's channel, the one the data fit best.
+
+    Both have one parameter and are fitted to the same windows with the same onset, so the
+    likelihood ratio of the two non-nested models is their cost ratio (an F-test or BIC
+    would add the same penalty to both): the lower minimum wins. Each minimum is found by
+    :func:`_profile` over the whole plausible range near the estimate, then refined by the
+    local fit. A lag and a delay of equal size differ where the commands change fast: the
+    lag attenuates (|G| = 1 / sqrt(1 + w^2 tau^2)) and its phase saturates at -90 deg, the
+    delay keeps the amplitude and its phase grows without bound (-w T).
+    """
+    entry = cand.entries[0]
+    if len(cand.entries) != 1 or entry.effect not in _DYNAMIC_SIBLING:
+        return cand
+    sibling = next((e for e in problem.catalog
+                    if e.effect == _DYNAMIC_SIBLING[entry.effect] and e.target == entry.target), None)
+    if sibling is None:
+        return cand
+    hi = float(np.clip(3.0 * abs(cand.values[0]), 0.05, entry.params[0].plausible_hi))
+    best = None
+    for e in (entry, sibling):
+        v, c = _profile(problem, base, e, cand.onset_s, hi)
+        if best is None or c < best[2]:
+            best = (e, v, c)
+    e, v, c = best
+    if e is entry and cand.cost <= c:
+        return cand
+    refit = _fit_candidate(problem, base, (e,), np.array([v]), cand.onset_s)
+    if e is entry:
+        return refit if refit.cost < cand.cost else cand
+    refit.onset_sigma_s = cand.onset_sigma_s
+    return refit if refit.cost < cand.cost else cand
 
 
 @dataclass
@@ -475,6 +573,12 @@ def _decide(problem: Problem, cand: Candidate, cost_before: float, noise_cost: f
         reasons.append(f"explains only {100 * (J0 - J1) / J0:.1f} % of the cost")
     if cand.below_floor():
         reasons.append("too small to matter (below the detectability floor)")
+    interval = problem.flight.arrays.dt if problem.flight.arrays.input_hold else max(
+        problem.flight.arrays.dt, 1.0 / max(problem.flight.extra.get("servo_rate_hz", 25.0), 1e-3))
+    short = cand.below_resolution(interval)
+    if short:
+        reasons.append(f"{', '.join(short)}: under half the recording's {interval * 1e3:.0f} ms "
+                       "sample interval, not resolvable")
     bad = cand.plausible()
     if bad:
         reasons.append("implausible: " + "; ".join(bad))
@@ -548,6 +652,11 @@ def explain(problem: Problem, max_effects: int = 2, top_k: int = 3, progress=Non
             rejected_best = fitted[0][0]
             break
         dec, cand = good[0]
+        form = _lag_or_delay(problem, base_theta, cand)
+        if form is not cand:
+            dec2 = _decide(problem, form, cost_now, noise_cost, n_eff)
+            if dec2.significant and _cross_validates(problem, base_theta, form, dec2):
+                dec, cand = dec2, form
         if cand.onset_s is None and problem.starts.size >= 4:
             # an effect found from the start may still have begun part-way (a failure)
             _progress(progress, f"onset of {cand.entries[0].key}")

@@ -1,63 +1,82 @@
-"""Concealed-effect recordings: closed-loop flights with catalog effects the tool must find.
+"""Concealed-effect recordings: sim-bridge flights with catalog effects the tool must find.
 
 Theory of operation
 -------------------
-A recording is flown closed loop, so the autopilot compensates what the effect does (an
-elevator that lags is hidden behind the pitch loop, a wind behind the heading loop). The
-plant is the nominal 6-DoF model of companiond.model.dynamics with the effect applied by
-the simulator's own functions (companiond.model.effects: ``actuator_step``,
-``airframe_with_effects``, ``thrust_scale_of``, ``steady_wind_of``,
-``airspeed_sensor_gain_of``, ``sensor_delay_of``, ``turbulence_sigma_of``), each honouring its
-effect's onset; the pilot is a small ArduPlane-like cascade (heading -> bank ->
-aileron, altitude -> pitch -> elevator, airspeed -> throttle, a yaw damper), with doublets,
-3-2-1-1 inputs and throttle steps on the set-points so that the flight is informative. The
-sensors add white noise of the size a Pixhawk-class autopilot's EKF outputs show.
+A recording is a real MAVLink telemetry log (``.tlog``) of the sim bridge
+(sim_bridge/bridge.py, which stamps the telemetry the way ArduPlane does): its plant
+flies the scenario's effects (companiond.model.effects, the one implementation the
+diagnosis fits), its sensors add their noise, its ArduPlane
+emulation (sim_bridge/arduplane.py) closes the attitude loops at SCHED_LOOP_RATE = 100 Hz
+(so that 50 Hz streams arrive exactly, ARDUPLANE.md), and its tlog is what a user's
+ground station would have written. The diagnosis reads it through hal like any log.
 
-What is written:
+The flight is closed loop at two levels, as on a real test flight:
 
-- ``NAME.csv``: a recording in the contract's CSV form (recording.md): ``time_s`` then
-  ``phi theta psi p q r ax ay az lat lon alt vn ve vd Va throttle servo1..servo4``;
-- ``NAME.truth.json`` beside it: the effects, their parameters and onsets. The diagnosis
-  never opens it (recording.md: "the project must never read a sidecar"); only the tests
-  and the benchmark compare it with what ``diagnose`` found.
+- the flight controller's roll and pitch controllers (AP_RollController /
+  AP_PitchController with their integrators) hold the demanded attitude, so a lagging or
+  weak surface, an offset or a moment bias is compensated and hidden;
+- a ground station on a real loopback UDP socket (:class:`_GroundStation`) flies the
+  aircraft in GUIDED with SET_ATTITUDE_TARGET at 25 Hz, as a companion does: heading,
+  altitude and airspeed holds on the telemetry it receives (so a wind, extra drag or weak
+  thrust is compensated too), with test inputs on top, longitudinal and lateral in turn
+  (every axis excited every few seconds, no input on top of the response to the last):
+  pitch doublets, 3-2-1-1 sequences, throttle, speed and altitude steps; roll doublets,
+  rudder kicks (the quaternion's yaw is a rudder command in GUIDED, ARDUPLANE.md) and
+  heading steps.
 
-Seeded ``numpy.random.Generator`` for everything random.
+The bridge runs in lockstep: the ground station is polled after every main-loop tick, and
+what it sends reaches the vehicle at the next tick (a 921600-baud link's latency). The
+session is what a ground station does: HEARTBEAT, the parameter list (so the log carries
+SERVOn_* like a real one), SET_MESSAGE_INTERVAL for the streams at ``rate_hz``, then
+DO_SET_MODE GUIDED from the FBWA the airborne scenario starts in.
+
+What is written (:func:`write_recording`):
+
+- ``NAME.tlog``: the bridge's own tlog (every packet sent and received, stamped with the
+  vehicle clock); or ``NAME.csv``: the same log as contract CSV (recording.md), read back
+  through hal.recording;
+- ``NAME.truth.json`` beside it: airframe, seed, the effects with their parameters and
+  onsets. The diagnosis never opens it (recording.md: "the project must never read a
+  sidecar"); only the tests and the benchmark compare it with what ``diagnose`` found.
+
+Everything random is seeded from ``seed`` (schedule, plant gusts, sensors).
 """
 
 from __future__ import annotations
 
 import json
 import math
+import socket
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from companiond.model.airframe import Airframe, load_airframe, pwm_from_surfaces, surfaces_from_pwm
-from companiond.model.dynamics import forces_moments, rk4_step
-from companiond.model.effects import (
-    Effect,
-    actuator_initial,
-    actuator_step,
-    airframe_with_effects,
-    airspeed_sensor_gain_of,
-    sensor_delay_of,
-    steady_wind_of,
-    thrust_scale_of,
-    turbulence_sigma_of,
-)
-from companiond.model.frames import (
-    R_ned_b_from_quaternion,
-    euler_from_quaternion,
-    geodetic_from_ned,
-    quaternion_from_euler,
-    wrap_pi,
-)
-from companiond.model.trim import trim_wings_level
+from companiond.model.airframe import Airframe, airframe_to_toml, load_airframe
+from companiond.model.frames import quaternion_from_euler, wrap_pi
 
-__all__ = ["ConcealedEffect", "GeneratedFlight", "SensorNoise", "fly", "write_recording"]
+__all__ = ["ConcealedEffect", "GeneratedFlight", "fly", "write_recording"]
 
-_REF = (47.3977, 8.5456, 450.0)  # reference point for lat/lon (a field near Zurich)
+#: Main-loop rate of the emulated ArduPlane [Hz]: 50 Hz streams need more than 62.5 Hz
+#: (ARDUPLANE.md: requests above 0.8 x SCHED_LOOP_RATE are DENIED).
+LOOP_RATE_HZ = 100
+#: The ground station's setpoint rate [Hz] (ARDUPLANE.md: 10 Hz or faster).
+SETPOINT_HZ = 25.0
+#: Altitude of the flight above the field [m].
+ALTITUDE_M = 150.0
+#: Streams the ground station asks for at the recording rate (message ids).
+_FAST_STREAMS = (mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW,
+                 mavlink.MAVLINK_MSG_ID_SCALED_IMU, mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+                 mavlink.MAVLINK_MSG_ID_VFR_HUD)
+_MASK_RPT = 0xBC  # SET_ATTITUDE_TARGET: roll + pitch + thrust (yaw ignored)
+_MASK_RPYT = 0xB8  # roll + pitch + yaw (= rudder) + thrust
+#: The field the flights start over (ArduPilot SITL's CMAC, as the default scenario).
+_ORIGIN = (-35.363261, 149.165230, 584.0)
+_CMD_SET_MESSAGE_INTERVAL = 511
+_CMD_DO_SET_MODE = 176
+_GUIDED = 15
 
 
 @dataclass(frozen=True, slots=True)
@@ -71,267 +90,319 @@ class ConcealedEffect:
 
 
 @dataclass(frozen=True, slots=True)
-class SensorNoise:
-    """White measurement noise, one standard deviation per stream [SI]."""
-
-    attitude_rad: float = 0.002
-    rate_rad_s: float = 0.004
-    accel_m_s2: float = 0.08
-    vel_m_s: float = 0.05
-    Va_m_s: float = 0.25
-    alt_m: float = 0.3
-
-
-@dataclass(frozen=True, slots=True)
 class GeneratedFlight:
-    columns: dict[str, np.ndarray]
+    """One flown recording: the bridge's tlog bytes and what was concealed in it."""
+
+    tlog: bytes
     effects: tuple[ConcealedEffect, ...]
     airframe: str
+    seed: int
+    duration_s: float
+    crashed: bool = False
+
+    @property
+    def columns(self) -> dict[str, np.ndarray]:
+        """The recording as contract columns (recording.md: ``time_s``, attitude, rates,
+        accelerations, position, velocities, airspeed, throttle, ``servoN``), read from the
+        tlog through hal.recording at the log's own rate."""
+        return _contract_columns(self)
 
 
-def _catalog_effect(e: ConcealedEffect) -> Effect:
-    """The effect model's :class:`Effect` of ``e`` (a wind's missing components are 0)."""
+def _scenario_effect(e: ConcealedEffect) -> dict:
+    """The scenario file's ``[[effects]]`` table of ``e`` (a wind's missing parts are 0)."""
     params = dict(e.params)
     if e.effect == "wind":
         params = {"wn": 0.0, "we": 0.0, "wd": 0.0, **params}
-    return Effect(e.effect, e.target, params, e.onset_s)
+    out = {"name": e.effect, **params}
+    if e.target is not None:
+        out["target"] = e.target
+    if e.onset_s is not None:
+        out["onset_s"] = float(e.onset_s)
+    return out
 
 
-class _Pilot:
-    """A small ArduPlane-like cascade; gains scaled to the airframe's trim."""
+def cruise_speed(af: Airframe) -> float:
+    """A comfortable cruise [m/s]: 1.6 x the speed at which C_L = 1 holds the weight (within
+    12-30 m/s), lowered while the trim throttle would leave less than 30 % for the
+    autopilot to compensate with (never below 1.3 x that speed)."""
+    from sim_bridge.plant import TrimError, trim_straight_level
 
-    def __init__(self, trim_delta: np.ndarray, dt: float):
-        self.trim = trim_delta.copy()
-        self.dt = dt
-        self.i_theta = 0.0
-        self.i_Va = 0.0
-        self.i_phi = 0.0
-
-    def __call__(self, est: dict, cmd: dict) -> np.ndarray:
-        dt = self.dt
-        # outer loops
-        chi_err = wrap_pi(cmd["psi"] - est["psi"])
-        phi_c = float(np.clip(0.9 * chi_err, -0.6, 0.6)) + cmd.get("phi_extra", 0.0)
-        h_err = cmd["h"] - est["h"]
-        theta_c = float(np.clip(0.02 * h_err + 0.05, -0.3, 0.35)) + cmd.get("theta_extra", 0.0)
-        # inner loops (book signs: -delta_e pitches up, +delta_a rolls right)
-        e_phi = phi_c - est["phi"]
-        self.i_phi = float(np.clip(self.i_phi + e_phi * dt, -0.3, 0.3))
-        d_a = self.trim[1] + 0.5 * e_phi + 0.05 * self.i_phi - 0.08 * est["p"]
-        e_th = theta_c - est["theta"]
-        self.i_theta = float(np.clip(self.i_theta + e_th * dt, -0.5, 0.5))
-        d_e = self.trim[0] - (1.0 * e_th + 0.3 * self.i_theta - 0.12 * est["q"])
-        d_r = self.trim[2] + 0.15 * est["r"]  # yaw damper only
-        e_Va = cmd["Va"] - est["Va"]
-        self.i_Va = float(np.clip(self.i_Va + e_Va * dt, -5.0, 5.0))
-        d_t = self.trim[3] + 0.06 * e_Va + 0.02 * self.i_Va + cmd.get("throttle_extra", 0.0)
-        return np.array([
-            np.clip(d_e, -0.4363, 0.4363), np.clip(d_a, -0.4363, 0.4363),
-            np.clip(d_r, -0.4363, 0.4363), np.clip(d_t, 0.0, 1.0),
-        ])
+    W = af.mass.mass * af.environment.gravity
+    Vs = math.sqrt(2 * W / (af.environment.rho * af.geometry.S_wing * 1.0))
+    Va = float(np.clip(1.6 * Vs, 12.0, 30.0))
+    while Va - 0.5 >= max(1.3 * Vs, 10.0):
+        try:
+            if float(trim_straight_level(af, Va).delta_cmd[3]) <= 0.7:
+                break
+        except TrimError:
+            pass
+        Va -= 0.5
+    return Va
 
 
-def _schedule(rng: np.random.Generator, duration_s: float):
-    """Set-point events: heading changes, altitude steps, doublets, 3-2-1-1, throttle steps."""
+def _schedule(rng: np.random.Generator, duration_s: float) -> list[tuple[float, str, float]]:
+    """Test inputs ``(t_start [s], kind, signed amplitude)``, sorted by time.
+
+    Longitudinal inputs (pitch doublets, 3-2-1-1, throttle, speed and altitude steps) and
+    lateral ones (roll doublets, rudder kicks, heading steps) alternate, one every 2-4 s
+    from 3 s on, so that every axis is excited every few seconds and no input overlaps the
+    response to the one before (a pitch response stays a clean free response, as
+    ``modes --recording`` needs). Each group runs through its kinds in a fresh random order
+    per cycle.
+    """
+    groups = [("pitch_doublet", "3211", "throttle", "speed", "altitude"),
+              ("roll_doublet", "rudder_kick", "heading")]
+    orders: list[list[str]] = [[], []]
     events = []
-    t = 4.0
-    while t < duration_s - 3.0:
-        kind = rng.choice(["roll_doublet", "pitch_doublet", "3211", "heading", "throttle", "speed",
-                           "rudder_kick"])
-        events.append((t, str(kind), float(rng.uniform(0.6, 1.0)) * rng.choice([-1.0, 1.0])))
-        t += float(rng.uniform(2.5, 5.0))
+    t, g = 3.0, 0
+    while t < duration_s - 2.5:
+        if not orders[g]:
+            orders[g] = [str(k) for k in rng.permutation(groups[g])]
+        amp = float(rng.uniform(0.6, 1.0)) * float(rng.choice([-1.0, 1.0]))
+        events.append((t, orders[g].pop(), amp))
+        t += float(rng.uniform(2.5, 4.0))
+        g = 1 - g
     return events
 
 
-def _command_at(t: float, events, base: dict) -> dict:
-    cmd = dict(base)
-    cmd["phi_extra"] = 0.0
-    cmd["theta_extra"] = 0.0
-    cmd["throttle_extra"] = 0.0
-    cmd["rudder_extra"] = 0.0
-    for t0, kind, amp in events:
-        s = t - t0
-        if s < 0:
-            break
-        if kind == "roll_doublet" and s < 2.0:
-            cmd["phi_extra"] += 0.25 * amp * (1.0 if s < 1.0 else -1.0)
-        elif kind == "pitch_doublet" and s < 1.2:
-            cmd["theta_extra"] += 0.08 * amp * (1.0 if s < 0.6 else -1.0)
-        elif kind == "3211" and s < 2.1:
-            unit = 0.3
-            seq = [(3, 1), (2, -1), (1, 1), (1, -1)]
-            acc = 0.0
-            for n, sign in seq:
-                if acc <= s < acc + n * unit:
-                    cmd["theta_extra"] += 0.06 * amp * sign
-                acc += n * unit
-        elif kind == "throttle" and s < 2.5:
-            cmd["throttle_extra"] += 0.15 * amp
-        elif kind == "rudder_kick" and s < 0.8:
-            cmd["rudder_extra"] += 0.08 * amp * (1.0 if s < 0.4 else -1.0)
-    return cmd
+def _excitation(s: float, kind: str, amp: float) -> tuple[float, float, float, float]:
+    """(roll [rad], pitch [rad], rudder [-1..1], throttle [0..1]) added ``s`` s into an input."""
+    if kind == "roll_doublet" and s < 2.0:  # a stick moved over 0.3 s, not a jump
+        shape = float(np.interp(s, (0.0, 0.3, 0.85, 1.15, 1.7, 2.0), (0, 1, 1, -1, -1, 0)))
+        return 0.25 * amp * shape, 0.0, 0.0, 0.0
+    if kind == "pitch_doublet" and s < 1.2:
+        return 0.0, 0.08 * amp * (1.0 if s < 0.6 else -1.0), 0.0, 0.0
+    if kind == "3211" and s < 2.1:
+        edges = np.cumsum([0.0, 0.9, 0.6, 0.3, 0.3])
+        signs = (1.0, -1.0, 1.0, -1.0)
+        i = int(np.searchsorted(edges, s, side="right")) - 1
+        return 0.0, 0.06 * amp * signs[i], 0.0, 0.0
+    if kind == "throttle" and s < 2.5:
+        return 0.0, 0.0, 0.0, 0.15 * amp
+    if kind == "rudder_kick" and s < 0.8:
+        return 0.0, 0.0, 0.25 * amp * (1.0 if s < 0.4 else -1.0), 0.0
+    return 0.0, 0.0, 0.0, 0.0
+
+
+class _GroundStation:
+    """A ground station on a loopback UDP socket: sets up the link, then flies GUIDED.
+
+    It knows only what the telemetry says (ATTITUDE, VFR_HUD, GLOBAL_POSITION_INT), like
+    any MAVLink peer; its outer loops (heading -> roll, altitude -> pitch, airspeed ->
+    throttle) are a companion's, the inner loops are the flight controller's.
+    """
+
+    def __init__(self, rng: np.random.Generator, duration_s: float, rate_hz: float,
+                 Va_cruise: float, theta_trim: float, throttle_trim: float):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setblocking(False)
+        self.sock.bind(("127.0.0.1", 0))
+        self.mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+        self.peer: tuple[str, int] | None = None
+        self.rate_hz = rate_hz
+        self.events = _schedule(rng, duration_s)
+        self.Va_cruise = Va_cruise
+        self.theta_trim = theta_trim
+        self.throttle_trim = throttle_trim
+        self.state: dict[str, float] = {}
+        self.mode: int | None = None
+        self.setup_sent = False
+        self.next_heartbeat_s = 0.0
+        self.next_setpoint_s = 0.0
+        self.psi_target: float | None = None
+        self.h_target = ALTITUDE_M
+        self.Va_target = Va_cruise
+        self.i_Va = 0.0
+        self.i_h = 0.0
+        self._done: set[int] = set()
+
+    @property
+    def address(self) -> tuple[str, int]:
+        return self.sock.getsockname()
+
+    def close(self) -> None:
+        self.sock.close()
+
+    def _send(self, msg) -> None:
+        if self.peer is not None:
+            self.sock.sendto(msg.pack(self.mav), self.peer)
+
+    def poll(self) -> None:
+        """Read every datagram the vehicle sent this tick; keep the latest of each kind."""
+        while True:
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                return
+            self.peer = addr
+            for msg in self.mav.parse_buffer(data) or []:
+                kind = msg.get_type()
+                if kind == "ATTITUDE":
+                    self.state.update(phi=msg.roll, theta=msg.pitch, psi=msg.yaw, q=msg.pitchspeed)
+                elif kind == "VFR_HUD":
+                    self.state["Va"] = msg.airspeed
+                elif kind == "GLOBAL_POSITION_INT":
+                    self.state["h"] = msg.relative_alt * 1e-3
+                    self.state["vd"] = msg.vz * 1e-2
+                elif kind == "HEARTBEAT" and msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID:
+                    self.mode = msg.custom_mode
+
+    def act(self, t: float) -> None:
+        """What the ground station sends at vehicle time ``t`` [s] (after the tick's telemetry)."""
+        if self.peer is None:
+            return
+        if t >= self.next_heartbeat_s:  # 1 Hz, as every MAVLink peer
+            self.next_heartbeat_s = t + 1.0
+            self._send(mavlink.MAVLink_heartbeat_message(
+                mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
+        if not self.setup_sent:
+            self.setup_sent = True
+            self._send(mavlink.MAVLink_param_request_list_message(1, 1))
+            for mid in _FAST_STREAMS:
+                self._send(mavlink.MAVLink_command_long_message(
+                    1, 1, _CMD_SET_MESSAGE_INTERVAL, 0, mid, 1e6 / self.rate_hz, 0, 0, 0, 0, 0))
+            self._send(mavlink.MAVLink_command_long_message(
+                1, 1, _CMD_DO_SET_MODE, 0, 1, _GUIDED, 0, 0, 0, 0, 0))
+            return
+        if self.mode != _GUIDED:
+            if t >= self.next_setpoint_s:  # retry, as a ground station does
+                self.next_setpoint_s = t + 1.0
+                self._send(mavlink.MAVLink_command_long_message(
+                    1, 1, _CMD_DO_SET_MODE, 0, 1, _GUIDED, 0, 0, 0, 0, 0))
+            return
+        if t + 1e-9 < self.next_setpoint_s or not {"phi", "Va", "h"} <= set(self.state):
+            return
+        dt = 1.0 / SETPOINT_HZ
+        self.next_setpoint_s = t + dt
+        s = self.state
+        if self.psi_target is None:
+            self.psi_target = s["psi"]
+        roll_x = pitch_x = rudder = throttle_x = 0.0
+        for i, (t0, kind, amp) in enumerate(self.events):
+            if t < t0:
+                break
+            if i not in self._done:  # a set-point step starts now
+                self._done.add(i)
+                if kind == "heading":
+                    self.psi_target = float(wrap_pi(self.psi_target + 1.2 * amp))
+                elif kind == "speed":
+                    self.Va_target = float(np.clip(self.Va_cruise * (1 + 0.12 * amp),
+                                                   0.85 * self.Va_cruise, 1.2 * self.Va_cruise))
+                elif kind == "altitude":
+                    self.h_target = ALTITUDE_M + 10.0 * amp
+            r, p, y, th = _excitation(t - t0, kind, amp)
+            roll_x, pitch_x, rudder, throttle_x = roll_x + r, pitch_x + p, rudder + y, throttle_x + th
+        roll = float(np.clip(0.9 * wrap_pi(self.psi_target - s["psi"]), -0.5, 0.5)) + roll_x
+        h_err = self.h_target - s["h"]
+        self.i_h = float(np.clip(self.i_h + h_err * dt, -50.0, 50.0))
+        pitch = float(np.clip(self.theta_trim + 0.03 * h_err + 0.002 * self.i_h
+                              + 0.02 * s.get("vd", 0.0), -0.25, 0.3)) + pitch_x
+        e_Va = self.Va_target - s["Va"]
+        self.i_Va = float(np.clip(self.i_Va + e_Va * dt, -10.0, 10.0))
+        thrust = float(np.clip(self.throttle_trim + 0.06 * e_Va + 0.03 * self.i_Va + throttle_x,
+                               0.0, 1.0))
+        # the quaternion's yaw is a rudder command in centidegrees of 4500 (ARDUPLANE.md)
+        yaw = math.radians(rudder * 45.0)
+        q = quaternion_from_euler(roll, pitch, yaw)
+        self._send(mavlink.MAVLink_set_attitude_target_message(
+            int(t * 1000) & 0xFFFFFFFF, 1, 1, _MASK_RPYT if rudder else _MASK_RPT,
+            [float(v) for v in q], 0.0, 0.0, 0.0, thrust))
 
 
 def fly(
-    airframe: Airframe | str,
+    airframe: Airframe | str | Path,
     effects: tuple[ConcealedEffect, ...] | list = (),
     duration_s: float = 60.0,
-    rate_hz: float = 50.0,
     seed: int = 0,
+    rate_hz: float = 50.0,
     Va_trim: float | None = None,
-    noise: SensorNoise | None = None,
 ) -> GeneratedFlight:
-    """Fly one closed-loop recording with ``effects`` concealed in the plant.
+    """Fly one closed-loop sim-bridge recording with ``effects`` concealed in the plant.
 
     Parameters
     ----------
-    airframe : the true aircraft (name or Airframe).
-    effects : catalog effects, each optionally starting at ``onset_s`` [s].
-    duration_s : flight length [s] (all airborne).
-    rate_hz : recording rate [Hz]; the plant integrates at twice that.
-    seed : seed of the generator for schedule and noise.
+    airframe : the true aircraft (a built-in name, an airframe file, or an Airframe).
+    effects : catalog effects, each optionally starting at ``onset_s`` [s of vehicle time].
+    duration_s : flight length [s] (airborne throughout).
+    seed : seeds the test-input schedule, the initial heading, the plant and the sensors.
+    rate_hz : telemetry stream rate [Hz] (at most 80 at the 100 Hz loop).
+    Va_trim : cruise airspeed [m/s]; default :func:`cruise_speed`.
     """
-    af = load_airframe(airframe) if isinstance(airframe, str) else airframe
-    rng = np.random.default_rng(seed)
-    noise = noise or SensorNoise()
+    from sim_bridge.bridge import SimBridge
+    from sim_bridge.plant import trim_straight_level
+    from sim_bridge.scenario import parse_scenario
+
+    af = airframe if isinstance(airframe, Airframe) else load_airframe(airframe)
     effects = tuple(effects)
-    if Va_trim is None:
-        Va_trim = _cruise_speed(af)
-    trim = trim_wings_level(af, Va_trim)
-    dt_rec = 1.0 / rate_hz
-    sub = 2
-    h = dt_rec / sub
-    n = round(duration_s * rate_hz)
-    psi0 = float(rng.uniform(-np.pi, np.pi))
-    x = trim.x13.copy()
-    x[6:10] = quaternion_from_euler(0.0, trim.theta, psi0)
-    x[2] = -120.0
-    pilot = _Pilot(trim.delta, dt_rec)
-    events = _schedule(rng, duration_s)
-
-    # the effects as the simulator flies them (companiond.model.effects): one implementation
-    effs = tuple(_catalog_effect(e) for e in effects)
-    gust = np.zeros(3)
-    L_gust = 150.0  # [m] Dryden low-altitude scale length (MIL-F-8785C, 1000 ft order)
-
-    act = actuator_initial(trim.delta, effs, h)
-    _, d_eff = actuator_step(act, trim.delta, effs, h, 0.0)  # the settled chain's deflection
-    d_eff = _throttle_clipped(d_eff)
-    true_hist: list = []
-    cols = {k: np.empty(n) for k in ("time_s", "phi", "theta", "psi", "p", "q", "r", "ax", "ay", "az",
-                                      "lat", "lon", "alt", "vn", "ve", "vd", "Va", "throttle")}
-    servo_cols = {f"servo{ch}": np.empty(n) for ch in (1, 2, 3, 4)}
-    delta_cmd = trim.delta.copy()
-    psi_target = psi0
-    alt_target = 120.0
-    speed_target = Va_trim
-    ev_done = set()
-    for k in range(n * sub):
-        t = k * h
-        # --- truth outputs of this instant
-        phi, th, psi = (float(v) for v in euler_from_quaternion(x[6:10]))
-        R = R_ned_b_from_quaternion(x[6:10])
-        active_wind = steady_wind_of(effs, t)
-        v_air = x[3:6] - R.T @ active_wind - gust
-        Va = float(np.linalg.norm(v_air))
-        af_t = airframe_with_effects(af, effs, t)
-        thrust = float(thrust_scale_of(effs, t))
-        # d_eff: the deflection over the step that ends now (the accelerometer's instant)
-        f_b, _m_b = forces_moments(x, d_eff, af_t, active_wind, gust, thrust)
-        v_ned = R @ x[3:6]
-        g_b = R.T @ np.array([0.0, 0.0, af_t.environment.gravity])
-        acc = f_b / af_t.mass.mass - g_b
-        true_hist.append((phi, th, psi, *x[10:13], *acc))
-        # sensor delay: the attitude/IMU stream reports the state of sensor_delay ago
-        lag_i = round(float(sensor_delay_of(effs, t)) / h)
-        s = true_hist[max(0, len(true_hist) - 1 - lag_i)]
-        if len(true_hist) > lag_i + 5:
-            true_hist.pop(0)
-        pitot = float(airspeed_sensor_gain_of(effs, t))
-        meas = {"phi": s[0] + rng.normal(0, noise.attitude_rad),
-                "theta": s[1] + rng.normal(0, noise.attitude_rad),
-                "psi": wrap_pi(s[2] + rng.normal(0, noise.attitude_rad))}
-        for j, name in enumerate(("p", "q", "r")):
-            meas[name] = s[3 + j] + rng.normal(0, noise.rate_rad_s)
-        for j, name in enumerate(("ax", "ay", "az")):
-            meas[name] = s[6 + j] + rng.normal(0, noise.accel_m_s2)
-        meas["Va"] = max(0.0, pitot * Va + rng.normal(0, noise.Va_m_s))
-        # --- the pilot runs at the log rate (ArduPlane's default SCHED_LOOP_RATE is 50 Hz)
-        for idx, (t0, kind, amp) in enumerate(events):
-            if t >= t0 and idx not in ev_done:
-                ev_done.add(idx)
-                if kind == "heading":
-                    psi_target = wrap_pi(psi_target + amp * 1.2)
-                elif kind == "speed":
-                    speed_target = float(np.clip(Va_trim * (1 + 0.12 * amp), 0.8 * Va_trim,
-                                                 1.25 * Va_trim))
-                elif kind == "pitch_doublet" and abs(amp) > 0.9:
-                    alt_target = alt_target + 8.0 * np.sign(amp)
-        if k % sub == 0:
-            est = {"phi": meas["phi"], "theta": meas["theta"], "psi": meas["psi"],
-                   "p": meas["p"], "q": meas["q"], "r": meas["r"],
-                   "h": -x[2], "Va": meas["Va"] / pitot if pitot > 0 else Va}
-            base = {"psi": psi_target, "h": alt_target, "Va": speed_target}
-            cmd = _command_at(t, events, base)
-            delta_cmd = pilot(est, cmd)
-            delta_cmd[2] = float(np.clip(delta_cmd[2] + cmd["rudder_extra"], -0.4363, 0.4363))
-            # quantise to whole microseconds, as SERVO_OUTPUT_RAW does
-            pwm = {ch: np.round(v) for ch, v in pwm_from_surfaces(delta_cmd, af).items()}
-            delta_cmd = surfaces_from_pwm(pwm, af)
-            i = k // sub
-            cols["time_s"][i] = t
-            for name in ("phi", "theta", "psi", "p", "q", "r", "ax", "ay", "az", "Va"):
-                cols[name][i] = meas[name]
-            lat, lon, alt = geodetic_from_ned(x[0:3], *_REF)
-            cols["lat"][i], cols["lon"][i] = float(lat), float(lon)
-            cols["alt"][i] = float(alt) + rng.normal(0, noise.alt_m)
-            for j, name in enumerate(("vn", "ve", "vd")):
-                cols[name][i] = v_ned[j] + rng.normal(0, noise.vel_m_s)
-            for ch in (1, 2, 3, 4):
-                servo_cols[f"servo{ch}"][i] = float(pwm[ch])
-            cols["throttle"][i] = float(delta_cmd[3])
-        # --- actuators: the simulator's chain (delay, lag as the step mean, offset, gain)
-        act, d_true = actuator_step(act, delta_cmd, effs, h, t)
-        d_eff = _throttle_clipped(d_true)
-        # --- turbulence: first-order Gauss-Markov gusts in body axes (Dryden's low-order form)
-        sigma_turb = float(turbulence_sigma_of(effs, t))
-        if sigma_turb > 0:
-            beta_g = max(Va, 5.0) / L_gust
-            gust = gust * math.exp(-beta_g * h) + sigma_turb * math.sqrt(1 - math.exp(-2 * beta_g * h)) \
-                * rng.normal(size=3)
-        # --- plant: RK4 with inputs held over the step
-        x = rk4_step(x, d_eff, h, af_t, active_wind, gust, thrust)
-    cols.update(servo_cols)
-    return GeneratedFlight(columns=cols, effects=effects, airframe=af.name)
+    rng = np.random.default_rng(seed)
+    Va = float(Va_trim or cruise_speed(af))
+    heading = float(rng.uniform(0.0, 360.0))
+    trim = trim_straight_level(af, Va)  # the *nominal* aircraft's trim: the pilot's guess
+    with tempfile.TemporaryDirectory(prefix="companiond-generate-") as tmp:
+        tmp_path = Path(tmp)
+        af_file = tmp_path / "airframe.toml"
+        af_file.write_text(airframe_to_toml(af))
+        seeds = np.random.default_rng([seed, 2026]).integers(0, 2**31, 3)
+        scenario = parse_scenario({
+            "name": f"concealed-{seed}",
+            "airframe": str(af_file),
+            "dt_s": 1.0 / LOOP_RATE_HZ,
+            "origin": {"lat_deg": _ORIGIN[0], "lon_deg": _ORIGIN[1], "alt_m": _ORIGIN[2]},
+            "initial": {"mode": "trim", "altitude_m": ALTITUDE_M, "airspeed_m_s": Va,
+                        "heading_deg": heading},
+            "seeds": {"plant": int(seeds[0]), "sensors": int(seeds[1]), "autopilot": int(seeds[2])},
+            "effects": [_scenario_effect(e) for e in effects],
+            "autopilot": {"mode": "FBWA", "armed": True, "params": _autopilot_params(af, Va, trim)},
+        }, source=f"concealed-{seed}")
+        gcs = _GroundStation(rng, duration_s, rate_hz, Va, float(trim.x12[7]),
+                             float(trim.delta_cmd[3]))
+        tlog = tmp_path / "flight.tlog"
+        bridge = SimBridge(scenario, tlog_path=tlog, boot_epoch_s=1.7e9 + seed)
+        try:
+            bridge.add_udp(gcs.address)
+            n = round(duration_s * LOOP_RATE_HZ)
+            for _ in range(n):
+                bridge.step()
+                gcs.poll()
+                gcs.act(bridge.time_s)
+                if bridge.truth.crashed:
+                    break
+            crashed = bool(bridge.truth.crashed)
+        finally:
+            bridge.close()
+            gcs.close()
+        data = tlog.read_bytes()
+    return GeneratedFlight(tlog=data, effects=effects, airframe=af.name, seed=seed,
+                           duration_s=duration_s, crashed=crashed)
 
 
-def _throttle_clipped(delta) -> np.ndarray:
-    """``delta`` (4,) as a float copy with the throttle held to its 0..1 range."""
-    d = np.array(delta, float)
-    d[3] = min(max(d[3], 0.0), 1.0)
-    return d
-
-
-def _cruise_speed(af: Airframe) -> float:
-    """A comfortable cruise: 1.6 x the speed at which C_L = 1 holds the weight."""
-    W = af.mass.mass * af.environment.gravity
-    Vs = math.sqrt(2 * W / (af.environment.rho * af.geometry.S_wing * 1.0))
-    return float(np.clip(1.6 * Vs, 12.0, 30.0))
+def _autopilot_params(af: Airframe, Va: float, trim) -> dict[str, float]:
+    """ArduPlane parameters for this airframe: loop rate, cruise speed and trim throttle
+    (the rest ArduPlane's defaults; YAW2SRV_DAMP 0: the rudder is the aileron mix, plus the
+    ground station's rudder kicks)."""
+    return {
+        "SCHED_LOOP_RATE": LOOP_RATE_HZ,
+        "AIRSPEED_CRUISE": round(Va, 1),
+        "AIRSPEED_MIN": max(5, math.floor(0.7 * Va)),
+        "AIRSPEED_MAX": math.ceil(1.4 * Va),
+        "TRIM_THROTTLE": round(100 * float(trim.delta_cmd[3])),
+    }
 
 
 def write_recording(flight: GeneratedFlight, path: str | Path, seed: int | None = None) -> Path:
-    """Write ``flight`` as contract CSV at ``path`` and its answers to ``<stem>.truth.json``."""
+    """Write ``flight`` at ``path`` (``.tlog``: the bridge's log; ``.csv``: the same log as
+    contract CSV) and its answers to ``<stem>.truth.json`` beside it."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    names = list(flight.columns)
-    data = np.column_stack([flight.columns[k] for k in names])
-    fmt = []
-    for k in names:
-        fmt.append("%.8f" if k in ("lat", "lon") else ("%.0f" if k.startswith("servo") else "%.6g"))
-    np.savetxt(path, data, delimiter=",", header=",".join(names), comments="", fmt=fmt)
+    if path.suffix.lower() == ".csv":
+        _write_csv(flight, path)
+    else:
+        path.write_bytes(flight.tlog)
     truth = {
         "airframe": flight.airframe,
-        "seed": seed,
+        "seed": flight.seed if seed is None else seed,
+        "duration_s": flight.duration_s,
+        "crashed": flight.crashed,
         "effects": [
             {"effect": e.effect, "target": e.target, "params": e.params, "onset_s": e.onset_s}
             for e in flight.effects
@@ -339,3 +410,33 @@ def write_recording(flight: GeneratedFlight, path: str | Path, seed: int | None 
     }
     path.with_suffix(".truth.json").write_text(json.dumps(truth, indent=2))
     return path
+
+
+#: recording.md's signal names, in its order (the CSV a test stand or another tool writes)
+_CSV_SIGNALS = ("phi", "theta", "psi", "p", "q", "r", "ax", "ay", "az", "lat", "lon", "alt",
+                "vn", "ve", "vd", "Va", "throttle")
+
+
+def _contract_columns(flight: GeneratedFlight) -> dict[str, np.ndarray]:
+    """The tlog's signals (hal.recording) under recording.md's names, attitude rows only."""
+    from hal.recording import load_signals
+
+    with tempfile.TemporaryDirectory(prefix="companiond-generate-") as tmp:
+        tlog = Path(tmp) / "flight.tlog"
+        tlog.write_bytes(flight.tlog)
+        sig = load_signals(tlog)
+    names = [n for n in _CSV_SIGNALS if n in sig.columns]
+    names += sorted((n for n in sig.columns if n.startswith("servo") and n[5:].isdigit()
+                     and int(n[5:]) <= 8 and np.any(sig.columns[n] > 0)), key=lambda n: int(n[5:]))
+    keep = np.all(np.isfinite(np.column_stack([sig.columns[n] for n in ("phi", "theta", "psi")])), axis=1)
+    return {"time_s": sig.time_s[keep], **{n: sig.columns[n][keep] for n in names}}
+
+
+def _write_csv(flight: GeneratedFlight, path: Path) -> None:
+    """The tlog as contract CSV (:func:`_contract_columns`)."""
+    cols = _contract_columns(flight)
+    names = list(cols)
+    fmt = ["%.8f" if n in ("lat", "lon") else ("%.0f" if n.startswith("servo") else
+                                                ("%.4f" if n == "time_s" else "%.6g")) for n in names]
+    np.savetxt(path, np.column_stack([cols[n] for n in names]), delimiter=",", header=",".join(names),
+               comments="", fmt=fmt)

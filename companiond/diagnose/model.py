@@ -275,7 +275,9 @@ def simulate_windows(
         d = params[c, _IDX["sensor_delay"]]
         if d != 0.0:
             shifted = _interp_columns(t_win + d, t, meas_grid[:, sensor_cols])
-            measured[c][..., sensor_cols] = shifted
+            # a delay that starts part-way (onset; -inf = from the start) shifts only after it
+            later = (t_win >= params[c, _IDX["onset"]])[..., None]
+            measured[c][..., sensor_cols] = np.where(later, shifted, meas_grid[k_idx][..., sensor_cols])
     measured = measured.reshape(N, n_steps + 1, -1)
 
     # --- initial states from the (shifted) recording, or its reconstruction when given
