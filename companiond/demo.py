@@ -559,10 +559,8 @@ async def run_demo(out_dir: Path, *, duration_s: float = 150.0, speedup: float =
     est = estimate(daemon.estimator)
     truth_wind = np.asarray(bridge.truth.wind_ned[:2], float)
     per_leg, total = score_rows(rows, SETTLE_S)
-    lat = np.asarray(daemon.latency_s, float)
-
-    def pct(q: float) -> float:
-        return float(np.quantile(lat, q)) * 1e3 if lat.size else math.nan
+    # whole-flight quantiles from the daemon's histogram, whatever the flight's length
+    lat_p50_s, lat_p99_s = daemon.latency.quantiles((0.5, 0.99))
 
     plot_path = out_dir / "demo-path.png"
     if plot:
@@ -579,7 +577,7 @@ async def run_demo(out_dir: Path, *, duration_s: float = 150.0, speedup: float =
         duration_s=float(rows[-1]["time_s"] - rows[0]["time_s"]), wall_s=wall, per_leg=per_leg,
         wind_true_ne=truth_wind.tolist(), wind_estimate_ne=np.asarray(est.wind_ne).tolist(),
         wind_error_m_s=float(np.hypot(*(np.asarray(est.wind_ne) - truth_wind))),
-        latency_p50_ms=pct(0.5), latency_p99_ms=pct(0.99),
+        latency_p50_ms=lat_p50_s * 1e3, latency_p99_ms=lat_p99_s * 1e3,
         events=[e.as_dict() for e in daemon.events], crashed=bool(bridge.truth.crashed),
         tlog=str(rig.tlog), plot=str(plot_path) if plot else "", samples=len(rows),
         extra={**by_kind, "lockstep": lockstep, "lockstep_timeouts": rig.lockstep_timeouts,

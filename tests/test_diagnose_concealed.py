@@ -131,6 +131,23 @@ def test_document_follows_the_contract(diagnoses):
         assert 0.0 <= m["t_start_s"] < m["t_end_s"] <= doc["duration_s"] + 3.0
     # the mismatch of an elevator lag is in pitch
     assert doc["mismatch"][0]["channel"] in ("q", "theta")
+    # the data-compatibility check ran on the sensors' own streams (compatibility.py)
+    assert "skipped" not in doc["sensors"], doc["sensors"]
+
+
+def test_sensor_check_never_contradicts_the_pitot_scale(diagnoses):
+    # The catalog's dynamic fit claims it. The kinematic check needs heading changes to tell a
+    # pitot scale from a wind: on these 24 s it either recovers it or holds it and says why
+    # (measured 2026-12-12: held, correlation with the wind +0.998); the SITL flight's 0.938
+    # is recovered from its 5 minutes (tests/test_diagnose_compatibility.py).
+    doc = diagnoses["pitot_scale"]
+    sensors = doc["sensors"]
+    if "K_Va" in sensors["held"]:
+        assert "wind" in sensors["held"]["K_Va"]
+    else:
+        assert sensors["estimates"]["K_Va"] == pytest.approx(0.9, abs=0.02), sensors
+    pitot = [f for f in doc["findings"] if f["effect"] == "airspeed_sensor_scale"]
+    assert len(pitot) == 1 and pitot[0]["params"]["gain"] == pytest.approx(0.9, rel=0.25)
 
 
 def test_the_bridge_stamps_outputs_like_the_firmware():

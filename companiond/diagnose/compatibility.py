@@ -245,6 +245,23 @@ class CompatibilityResult:
             lines.append(f"   {k} held: {why}")
         return "\n".join(lines)
 
+    def document(self) -> dict:
+        """The check's block of the diagnose document (JSON-ready; NaN becomes null)."""
+        def num(v):
+            return float(v) if v is not None and math.isfinite(v) else None
+
+        if self.skipped:
+            return {"skipped": self.skipped}
+        return {
+            "windows": list(self.segments), "outputs": list(self.outputs),
+            "score_before": num(self.score_before), "score_after": num(self.score_after),
+            "fit_before": {k: {m: num(x) for m, x in v.items()} for k, v in self.fit_before.items()},
+            "fit_after": {k: {m: num(x) for m, x in v.items()} for k, v in self.fit_after.items()},
+            "estimates": {k: num(v) for k, v in self.estimates.items()},
+            "sigma": {k: num(v) for k, v in self.sigma.items()},
+            "held": dict(self.held), "notes": list(self.notes),
+        }
+
 
 # --- quaternion algebra (scalar first, Hamilton; frames.py conventions) -------------------
 
@@ -1013,6 +1030,7 @@ def segments_from_signals(
     windows: Sequence[tuple[float, float]] | None = None,
     window_s: float = 15.0,
     max_windows: int = 8,
+    span_s: tuple[float, float] | None = None,
 ) -> tuple[list[Segment], list[str]]:
     """Manoeuvre windows of a recording's :class:`hal.recording.Signals` (or several).
 
@@ -1022,6 +1040,8 @@ def segments_from_signals(
     windows : ``(t_start_s, t_end_s)`` on the recording's time base; default: the whole
         usable (finite, moving) stretches cut into windows of ``window_s``, at most
         ``max_windows`` of them spread evenly over the flight.
+    span_s : ``(t_start_s, t_end_s)`` on the recording's time base: the default windows are
+        cut from this part of the recording only (a ``FILE@START:END`` diagnosis).
 
     Returns
     -------
@@ -1069,7 +1089,10 @@ def segments_from_signals(
             if m.sum() > 10 and (np.nanmax(Va[m]) < 1.0 or np.nanstd(Va[m]) < 0.05):
                 notes.append(f"{src}: airspeed is dead or stuck: not compared")
                 Va = None
-        spans = [(float(t[0]), float(t[-1]))] if windows is None else list(windows)
+        if windows is None:
+            spans = [(float(t[0]), float(t[-1])) if span_s is None else span_s]
+        else:
+            spans = list(windows)
         picked: list[tuple[int, int]] = []
         for a_s, b_s in spans:
             sel = (t >= a_s - 1e-9) & (t <= b_s + 1e-9) & ok & moving
@@ -1119,6 +1142,7 @@ def compatibility_findings(
     *,
     window_s: float = 15.0,
     max_windows: int = 8,
+    span_s: tuple[float, float] | None = None,
     strict: bool = False,
 ) -> CompatibilityResult:
     """The data-compatibility check of a recording, as findings for ``diagnose``.
@@ -1128,7 +1152,7 @@ def compatibility_findings(
     signals : :class:`hal.recording.Signals` (``load_signals``), or a sequence of them
         analysed jointly (e.g. the manoeuvre files of one flight).
     windows : manoeuvre windows ``(t_start_s, t_end_s)`` [s]; default: the whole recording
-        in windows of ``window_s`` (see :func:`segments_from_signals`).
+        in windows of ``window_s`` (see :func:`segments_from_signals`), or of ``span_s``.
     config : :class:`CompatibilityConfig`.
     strict : raise :class:`CompatibilityError` instead of returning a skipped result.
 
@@ -1141,7 +1165,7 @@ def compatibility_findings(
         allow the check (missing channels, too short, NaN inputs).
     """
     try:
-        segments, notes = segments_from_signals(signals, windows, window_s, max_windows)
+        segments, notes = segments_from_signals(signals, windows, window_s, max_windows, span_s)
         res = compatibility_check(segments, config)
     except CompatibilityError as exc:
         if strict:

@@ -85,7 +85,7 @@ def _read_signals(path: Path, airframe: Airframe):
         raise RecordingUnusable(f"{path}: cannot read: {type(exc).__name__}: {exc}") from None
     series = dict(sig.native) if sig.native else {
         k: (np.asarray(sig.time_s, float), np.asarray(v, float)) for k, v in sig.columns.items()}
-    return series, dict(sig.params or {}), sig.servo_map
+    return series, dict(sig.params or {}), sig.servo_map, sig
 
 
 def _finite_series(t: np.ndarray, y: np.ndarray):
@@ -165,8 +165,11 @@ def load_flight(path: str | Path, airframe: Airframe, rate_hz: float | None = No
     path, t_range = split_time_range(path)
     if not path.exists():
         raise RecordingUnusable(f"{path}: no such file")
-    series, params, servo_map = _read_signals(path, airframe)
+    series, params, servo_map, signals = _read_signals(path, airframe)
     flight = flight_from_series(str(path), series, params, airframe, rate_hz, servo_map)
+    # the raw signals too, for checks that work on the sensors' own streams (compatibility.py)
+    flight.extra["signals"] = signals
+    flight.extra["t_range_s"] = t_range
     if t_range is not None:
         t = flight.time_s
         inside = (t >= t_range[0]) & (t <= t_range[1])
@@ -367,4 +370,5 @@ def flight_from_series(name, series, params, airframe: Airframe, rate_hz=None, s
     return Flight(path=str(name), arrays=arrays, airborne=airborne, noise=noise,
                   channels=tuple(channels), wind_autopilot=wind_ap, native_rate_hz=native,
                   notes=tuple(notes), pitot_ok=pitot_ok,
-                  extra={"servo_map": servos, "t0_s": t0, "rates": {"attitude": att_rate}})
+                  extra={"servo_map": servos, "t0_s": t0, "rates": {"attitude": att_rate},
+                         "servo_rate_hz": float(servo_rate)})

@@ -9,6 +9,7 @@ write the document (contracts/diagnose.md).
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -37,6 +38,8 @@ SCHEMA = "companiond.diagnose/1"
 MISMATCH_RATIO = 4.0
 #: Remaining cost above this multiple of the sample count: the model itself is wrong.
 STRUCTURAL_RATIO = 6.0
+#: windows of the data-compatibility check (15 s each, spread over the flight): ~1 s each
+SENSOR_CHECK_WINDOWS = 6
 _UNITS = {"p": "rad/s", "q": "rad/s", "r": "rad/s", "phi": "rad", "theta": "rad", "Va": "m/s",
           "vn": "m/s", "ve": "m/s", "vd": "m/s"}
 _LONG = {"p": "roll rate", "q": "pitch rate", "r": "yaw rate", "phi": "bank", "theta": "pitch",
@@ -413,6 +416,9 @@ def diagnose_flight(flight: Flight, airframe: Airframe, airframe_name: str, prog
     sig = [f for f in findings if f["significant"]]
     rest = [f for f in findings if not f["significant"]]
     sig.sort(key=lambda f: -order.get(id(f), -1.0))  # data-quality notes last
+    compat = sensor_check(flight, catalog_findings=findings, progress=progress)
+    sig += [f for f in compat.findings if f["significant"]]
+    rest += [f for f in compat.findings if not f["significant"]]
     doc = {
         "schema": SCHEMA,
         "recording": Path(flight.path).name,
@@ -423,6 +429,7 @@ def diagnose_flight(flight: Flight, airframe: Airframe, airframe_name: str, prog
         "findings": sig + rest,
         "final": {"fit": fit1, "score": round(score1, 4)},
         "notes": list(flight.notes),
+        "sensors": compat.document(),
         "method": {
             "windows": int(problem.starts.size), "window_s": round(problem.window_s, 2),
             "rate_hz": round(1.0 / flight.arrays.dt, 2), "channels": list(problem.channels),
@@ -441,6 +448,34 @@ def diagnose_flight(flight: Flight, airframe: Airframe, airframe_name: str, prog
         },
     }
     return Diagnosis(doc, flight, problem, ex, nominal, theta)
+
+
+def sensor_check(flight: Flight, catalog_findings=(), progress=None):
+    """The data-compatibility check (compatibility.py) on the flight's own sensor streams.
+
+    Sensor errors the dynamics cannot see (accelerometer and gyro biases, alpha/beta vane
+    errors, the pitot's scale) from the kinematics alone, on the part of the recording being
+    diagnosed. An ``airspeed_sensor_scale`` the catalog search already weighed is not
+    reported twice: the catalog's finding, fitted on the dynamics, stands.
+    """
+    from companiond.diagnose.compatibility import CompatibilityResult, compatibility_findings
+
+    signals = flight.extra.get("signals")
+    if signals is None:  # a flight built from arrays (tests, the generator): nothing to check
+        return CompatibilityResult(findings=[], skipped="no sensor streams with this flight")
+    if progress:
+        progress("data compatibility: sensor biases and air-data errors from the kinematics")
+    t_range = flight.extra.get("t_range_s")
+    span = None
+    if t_range is not None:  # the document's time base starts at the first message
+        t0 = float(flight.extra.get("t0_s", 0.0))
+        span = (t_range[0] + t0, t_range[1] + t0)
+    result = compatibility_findings(signals, span_s=span, max_windows=SENSOR_CHECK_WINDOWS)
+    weighed = {f["effect"] for f in catalog_findings}
+    if "airspeed_sensor_scale" in weighed:
+        result = dataclasses.replace(result, findings=[
+            f for f in result.findings if f["effect"] != "airspeed_sensor_scale"])
+    return result
 
 
 def _round_sig(v: float, digits: int = 3) -> float | None:
