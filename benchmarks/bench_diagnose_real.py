@@ -234,12 +234,8 @@ def run_alfa(out: Path) -> None:
             if ident is not None and name == HEALTHY:
                 continue
             doc, dt, err = diagnose(rec, out / f"{name}_{label}.json", None, ident)
-            print(f"\n-- {name} [{label}] ({dt:.0f} s)")
-            if doc is None:
-                print(f"   exit 2: {err}")
+            if not print_fit(doc, err, dt, f"{name} [{label}]"):
                 continue
-            print(f"   baseline {fit_line(doc, 'baseline')}")
-            print(f"   final    {fit_line(doc)}")
             for note in doc.get("notes", []):
                 print(f"   note: {note}")
             for m in doc["mismatch"][:3]:
@@ -274,13 +270,20 @@ def channel_table(doc: dict) -> list[str]:
     return rows
 
 
-def print_doc(doc: dict | None, err: str, dt: float, label: str) -> None:
+def print_fit(doc: dict | None, err: str, dt: float, label: str) -> bool:
+    """The run's heading and its fit before and after; False when diagnose refused it."""
     print(f"\n-- {label} ({dt:.0f} s)")
     if doc is None:
         print(f"   exit 2: {err}")
-        return
+        return False
     print(f"   baseline {fit_line(doc, 'baseline')}")
     print(f"   final    {fit_line(doc)}")
+    return True
+
+
+def print_doc(doc: dict | None, err: str, dt: float, label: str) -> None:
+    if not print_fit(doc, err, dt, label):
+        return
     for row in channel_table(doc):
         print(row)
     for f in doc["findings"]:

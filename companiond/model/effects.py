@@ -683,19 +683,26 @@ class _Channels:
     offset: tuple[float, ...]
 
 
+def _delay_steps(delay_s: np.ndarray, dt: float, k_history: int) -> tuple[np.ndarray, np.ndarray]:
+    """A transport delay in whole steps back and the fraction of the next [-]; the chain
+    keeps ``k_history`` commands, so a delay needs at most ``k_history - 2`` steps."""
+    steps = delay_s / dt
+    if np.any(steps > k_history - 2 + 1e-9):
+        raise ValueError(
+            f"actuator delay {float(np.max(delay_s)):.3f} s exceeds the chain's history "
+            f"({(k_history - 2) * dt:.3f} s); build it with actuator_initial(effects=...)"
+        )
+    whole = np.floor(steps + 1e-12).astype(int)
+    return whole, steps - whole
+
+
 def _channels(prm: ActuatorParams, dt: float, k: int) -> _Channels:
     tau, delay, rate = prm.tau_s, prm.delay_s, prm.rate_max
     delayed = bool(np.any(delay > 0.0))
     i0, frac = (0, 0, 0, 0), (0.0, 0.0, 0.0, 0.0)
     if delayed:
-        steps = delay / dt
-        if np.any(steps > k - 2 + 1e-9):
-            raise ValueError(
-                f"actuator delay {float(np.max(delay)):.3f} s exceeds the chain's history "
-                f"({(k - 2) * dt:.3f} s); build it with actuator_initial(effects=...)"
-            )
-        i0_arr = np.floor(steps + 1e-12).astype(int)
-        i0, frac = tuple(i0_arr.tolist()), tuple((steps - i0_arr).tolist())
+        i0_arr, frac_arr = _delay_steps(delay, dt, k)
+        i0, frac = tuple(i0_arr.tolist()), tuple(frac_arr.tolist())
     lagged = tau > 0.0
     decay = mean_gain = one_minus_decay = (0.0,) * 4
     if np.any(lagged):
@@ -836,14 +843,7 @@ def actuator_response(delta_cmd_seq, effects: Iterable[Effect] | ActuatorParams,
 
     # --- transport delay: step k reads the history kh + k - i back, interpolated
     if np.any(delay > 0.0):
-        steps = delay / dt
-        if np.any(steps > kh - 2 + 1e-9):
-            raise ValueError(
-                f"actuator delay {float(np.max(delay)):.3f} s exceeds the chain's history "
-                f"({(kh - 2) * dt:.3f} s); build it with actuator_initial(effects=...)"
-            )
-        i0 = np.floor(steps + 1e-12).astype(int)
-        frac = steps - i0
+        i0, frac = _delay_steps(delay, dt, kh)
         now = (kh + np.arange(K)).reshape((K,) + (1,) * len(shape))
         h0 = np.take_along_axis(ext, now - i0, axis=0)
         h1 = np.take_along_axis(ext, now - np.minimum(i0 + 1, kh - 1), axis=0)
