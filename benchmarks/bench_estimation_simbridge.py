@@ -13,8 +13,17 @@ would deliver (GPS stamped at its time of validity, as GPS_RAW_INT is, so
 estimator runs over them with each heading source: the autopilot's heading (default), the
 compass (declination known), none.
 
+Also the 9-dof NEES (position, velocity, attitude) share inside its two-sided 95%
+chi-square interval and each component's mean ``e^2 / P`` ("z2"; p_n p_e p_d v_n v_e v_d
+dth_n dth_e dth_d), and the 6-dof one of velocity and attitude, for the filters above
+(real parts' noise) and for ``matched``: the bridge's own sensor noise
+(:func:`bridge_matched_params`, autopilot heading). The position part is not consistent on
+the bridge with any of them: its GPS error is a 60 s Gauss-Markov drift (1 m vertical),
+which a filter anchored to the GPS cannot see and which fused as white noise averages down
+in its covariance, not in its error (``p_d`` e^2/P 7-44).
+
 Run: ``/opt/venv/bin/python benchmarks/bench_estimation_simbridge.py [N_FLIGHTS] [SECONDS]``
-(default 3 flights of 120 s, ~2 min). Prints figures; asserts nothing.
+(default 3 flights of 120 s, ~3 min). Prints figures; asserts nothing.
 """
 
 from __future__ import annotations
@@ -24,11 +33,19 @@ import sys
 import time
 
 import numpy as np
+from scipy.stats import chi2
 
 from companiond.estimation import EkfParams, initial_state, step
 from companiond.model.airframe import load_airframe
 from companiond.model.effects import Effect
-from companiond.model.frames import R_ned_b_from_euler, R_ned_b_from_quaternion, wrap_pi
+from companiond.model.frames import (
+    R_ned_b_from_euler,
+    R_ned_b_from_quaternion,
+    euler_from_quaternion,
+    geodetic_from_ned,
+    ned_from_geodetic,
+    wrap_pi,
+)
 from companiond.model.wind import TURBULENCE_SIGMA_W
 from hal.samples import Attitude, GlobalPosition, GpsFix, Imu, Magnetometer, Pressure, VfrHud
 from sim_bridge.plant import Plant, trim_straight_level
@@ -40,6 +57,7 @@ from sim_bridge.sensors import (
     CompassReading,
     GpsReading,
     ImuReading,
+    Origin,
     SensorConfig,
     SensorSuite,
 )
@@ -86,7 +104,8 @@ def fly(wind_ne, duration_s: float, rng: np.random.Generator):
                 samples.append(Imu(r.time_s, r.time_s, r.accel_b, r.gyro_b, "SCALED_IMU"))
                 R = R_ned_b_from_euler(tr.phi, tr.theta, tr.psi)
                 truth.append((r.time_s, tr.phi, tr.theta, tr.psi,
-                              *(np.asarray(tr.wind_ned) + R @ np.asarray(tr.gust_b))[:2]))
+                              *(np.asarray(tr.wind_ned) + R @ np.asarray(tr.gust_b))[:2],
+                              *tr.p_ned, *tr.v_ned))
             elif isinstance(r, AttitudeReading):
                 samples.append(Attitude(r.time_s, r.time_s, r.phi, r.theta, r.psi, r.omega_b))
                 psi_ahrs = r.psi
@@ -123,25 +142,78 @@ def fly(wind_ne, duration_s: float, rng: np.random.Generator):
     return samples, np.array(truth)
 
 
+def bridge_matched_params(config: SensorConfig | None = None, gust_sigma: float = 2.1,
+                          gust_length_m: float = 263.0) -> EkfParams:
+    """The EKF tuned to the bridge's own sensor noise (for the NEES), as
+    ``companiond.estimation.synthetic.matched_params`` is to the synthetic flights'.
+
+    IMU densities: per-internal-sample sigma over ``sqrt(internal_rate_hz)`` (the delivered
+    samples are averages); GPS position: white and Gauss-Markov drift together (the drift
+    is correlated over 60 s: not white); the autopilot heading: the AHRS angle noise (its
+    yaw is truth plus that); Dryden moderate at 100 m (``sigma_u``, ``L_u``). Margins as
+    the synthetic one's for the baro, pitot and sideslip.
+    """
+    config = config or SensorConfig()
+    imu, gps = config.imu, config.gps
+    return EkfParams(
+        gps_delay_s=0.0, gyro_noise=imu.gyro_noise_rad_s / math.sqrt(imu.internal_rate_hz),
+        accel_noise=imu.accel_noise_m_s2 / math.sqrt(imu.internal_rate_hz),
+        gyro_bias_walk=imu.gyro_bias_walk_rad_s_sqrt_s,
+        accel_bias_walk=imu.accel_bias_walk_m_s2_sqrt_s,
+        gps_position_noise=math.hypot(gps.horizontal_drift_m, gps.horizontal_noise_m),
+        gps_altitude_noise=math.hypot(gps.vertical_drift_m, gps.vertical_noise_m),
+        gps_velocity_noise=gps.velocity_noise_m_s, gps_velocity_accel_scale_s=0.0,
+        gps_position_accel_scale_s2=0.0, baro_noise=0.5, airspeed_noise=0.5,
+        heading_noise=config.attitude.angle_noise_rad, sideslip_noise=0.5, wind_walk=0.05,
+        gust_sigma=gust_sigma, gust_length_m=gust_length_m,
+    )
+
+
 def run(samples, truth, params: EkfParams) -> dict:
     state = initial_state()
-    rows = []
+    rows, P9 = [], []
     for s in samples:
         state = step(state, s, params)
         if isinstance(s, Imu) and state.x is not None:
             x = state.x
             R = R_ned_b_from_quaternion(x[6:10])
             g = R[:2, 0] * x[20] + R[:2, 1] * x[21]
-            rows.append((s.time_s, *x[6:10], *(x[16:18] + g), *x[16:18], x[18]))
+            rows.append((s.time_s, *x[6:10], *(x[16:18] + g), *x[16:18], x[18], *x[0:6]))
+            P9.append(state.P[:9, :9])
     est = np.array(rows)
+    P9 = np.array(P9)
     k = np.searchsorted(truth[:, 0], est[:, 0]).clip(0, len(truth) - 1)
     tr = truth[k]
     sel = est[:, 0] >= est[0, 0] + SETTLE_S
-    from companiond.model.frames import euler_from_quaternion
 
     eul = np.column_stack(euler_from_quaternion(est[:, 1:5]))
     d = np.degrees(wrap_pi(eul - tr[:, 1:4]))[sel]
+    # NEES: truth position in the filter's NED (origin: its first fix), attitude error as
+    # the rotation vector of R_true R_est' (the filter's dth, NED)
+    o = Origin()
+    p_true = ned_from_geodetic(*geodetic_from_ned(tr[:, 6:9], o.lat_deg, o.lon_deg, o.alt_m),
+                               state.ref_lat_deg, state.ref_lon_deg, state.ref_alt_m)
+    R_true = R_ned_b_from_euler(*tr[:, 1:4].T)
+    R_est = R_ned_b_from_quaternion(est[:, 1:5])
+    from scipy.spatial.transform import Rotation
+
+    dth = Rotation.from_matrix(np.einsum("kij,klj->kil", R_true, R_est)).as_rotvec()
+    err = np.concatenate([p_true - est[:, 10:13], tr[:, 9:12] - est[:, 13:16], dth], 1)[sel]
+    Pb = P9[sel]
+    nees = np.einsum("ki,ki->k", err, np.linalg.solve(Pb, err[..., None])[..., 0])
+    lo, hi = chi2.ppf(0.025, 9), chi2.ppf(0.975, 9)
+    # velocity and attitude alone (6 dof): the bridge's GPS position error is a 60 s
+    # Gauss-Markov drift (0.5 m horizontal, 1 m vertical) that the filter, anchored to the
+    # GPS and fusing it as white noise, cannot know: the position NEES measures that
+    e6 = err[:, 3:9]
+    nees6 = np.einsum("ki,ki->k", e6, np.linalg.solve(Pb[:, 3:9, 3:9], e6[..., None])[..., 0])
+    inside6 = float(np.mean((nees6 >= chi2.ppf(0.025, 6)) & (nees6 <= chi2.ppf(0.975, 6))))
     return {
+        "nees6_inside": inside6,
+        "nees_inside": float(np.mean((nees >= lo) & (nees <= hi))),
+        "nees_below": float(np.mean(nees < lo)),
+        "nees_mean": float(nees.mean()),
+        "z2": np.mean(err**2 / np.diagonal(Pb, axis1=1, axis2=2), axis=0),
         "att": np.sqrt(np.mean(d**2, axis=0)),
         "air_mass": float(np.sqrt(np.mean(np.sum((est[sel, 5:7] - tr[sel, 4:6]) ** 2, 1)))),
         "k_as": float(est[-1, 9]),
@@ -160,9 +232,11 @@ def main(argv: list[str]) -> int:
         "compass": EkfParams(gps_delay_s=0.0, use_autopilot_heading=False,
                              mag_declination_rad=CompassConfig().declination_rad),
         "no heading": EkfParams(gps_delay_s=0.0, use_autopilot_heading=False),
+        "matched": bridge_matched_params(),
     }
     t0 = time.perf_counter()
     att_all: dict[str, list] = {k: [] for k in filters}
+    nees_all: dict[str, list] = {k: [] for k in filters}
     for i, flight_rng in enumerate(rng.spawn(n)):
         from_deg = 30.0 + 360.0 * i / n
         wind = (-8.0 * math.cos(math.radians(from_deg)), -8.0 * math.sin(math.radians(from_deg)))
@@ -179,10 +253,16 @@ def main(argv: list[str]) -> int:
             print(f"  {name:14s} att RMS deg {np.array2string(np.round(r['att'], 3))}  air mass "
                   f"{r['air_mass']:.2f} m/s  steady {np.sqrt(np.mean(np.sum(steady_err**2, 1))):.2f}"
                   f" m/s, second half {late:.2f} (floor {floor:.2f})  k_as {r['k_as']:.3f}")
+            print(f"  {'':14s} NEES inside {100 * r['nees_inside']:.1f}% below "
+                  f"{100 * r['nees_below']:.1f}% mean {r['nees_mean']:.1f}; velocity and attitude "
+                  f"(6 dof) inside {100 * r['nees6_inside']:.1f}%  z2 "
+                  f"{np.array2string(np.round(r['z2'], 2))}")
+            nees_all[name].append(r["nees_inside"])
     for name, a in att_all.items():
         a = np.array(a)
         print(f"{name:14s} over {n} flights: attitude RMS deg mean {np.round(a.mean(0), 3)} "
-              f"max {np.round(a.max(0), 3)}")
+              f"max {np.round(a.max(0), 3)}; NEES inside mean {100 * np.mean(nees_all[name]):.1f}% "
+              f"min {100 * np.min(nees_all[name]):.1f}%")
     print(f"total {time.perf_counter() - t0:.1f} s")
     return 0
 

@@ -19,12 +19,20 @@ What "wind error" means here (docs/estimation.md, "Wind in turbulence"):
   filter can do better), and on the 120 s flights next to the causal running mean of the
   true air mass (the old bound).
 
+- **air mass without w_g**: the same against the true air mass less the horizontal image
+  of the vertical gust ``R[:2, 2] w_g`` (banked turns), which the filter has no state for
+  and no sensor sees: the part of the air-mass error the filter's model can address.
+
 Also: attitude RMS per axis (roll, pitch, yaw) after the first 30 s, and the share of time
 the 9-dof NEES (position, velocity, attitude) is inside its two-sided 95% chi-square
-interval (default tuning, not matched to the flight's noise; the test matches it).
+interval, with each component's mean normalised squared error ``e^2 / P`` ("z2", 1 when
+consistent; order p_n p_e p_d v_n v_e v_d dth_n dth_e dth_d). Three filters: the defaults
+and the Dryden-moderate preset (real parts' noise, larger than these flights': their NEES
+is mostly *below* the interval, conservative), and ``matched`` (synthetic.matched_params:
+the flight's own noise, as the consistency test uses; issue 5's target is on this one).
 
 Run: ``/opt/venv/bin/python benchmarks/bench_estimation_turbulence.py [--quick]``
-(~2.5 min; ``--quick``: 3 flights, long flights of 300 s). Prints figures; asserts nothing.
+(~4 min; ``--quick``: 3 flights, long flights of 300 s). Prints figures; asserts nothing.
 """
 
 from __future__ import annotations
@@ -43,13 +51,18 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 import test_estimation_synthetic as T  # noqa: N812  (the test's own helpers and cases)
 
 from companiond.estimation import EkfParams
-from companiond.estimation.synthetic import FlightCase, fly
+from companiond.estimation.synthetic import FlightCase, fly, matched_params
+from companiond.model.frames import R_ned_b_from_euler
 
 SEED = 20261212
 N_FLIGHTS = 5
 SHORT_S = 120.0
 LONG_S = 600.0
-FILTERS = {"default": {}, "preset": dict(gust_sigma=2.12)}
+FILTERS = {
+    "default": lambda case: EkfParams(),
+    "preset": lambda case: EkfParams(gust_sigma=2.12),
+    "matched": matched_params,
+}
 
 
 def cases(n: int) -> list[FlightCase]:
@@ -76,10 +89,14 @@ def evaluate(flight, params: EkfParams, long_window: bool = False) -> dict:
     out["nees_inside"] = float(np.mean((nees >= chi2.ppf(0.025, 9)) & (nees <= chi2.ppf(0.975, 9))))
     out["nees_below"] = float(np.mean(nees < chi2.ppf(0.025, 9)))  # conservative share
     out["nees_mean"] = float(nees.mean())
+    out["z2"] = np.mean(err**2 / np.diagonal(Pb, axis1=1, axis2=2), axis=0)
+    k = np.searchsorted(flight.t, Tm)
+    R_true = R_ned_b_from_euler(*flight.euler[k].T)
+    wg_ne = R_true[:, :2, 2] * flight.gust_b[k, 2:3]  # the vertical gust's horizontal image
+    out["air_mass_nowg"] = float(T._rms(np.linalg.norm((e["wind_total"] + wg_ne)[sel], axis=1)))
     g = flight.wind_ned[:, :2] - np.asarray(flight.case.wind_ned[:2])  # true gust, horizontal
     out["floor_whole"] = float(np.linalg.norm(g.mean(axis=0)))
     running = np.cumsum(g, axis=0) / np.arange(1, len(g) + 1)[:, None]
-    k = np.searchsorted(flight.t, Tm)
     out["floor_causal"] = float(T._rms(np.linalg.norm(running[k][sel], axis=1)))
     if long_window:
         late = Tm >= Tm[0] + 0.5 * (Tm[-1] - Tm[0])
@@ -101,22 +118,25 @@ def main(argv: list[str]) -> int:
     short = fly(cases(n), SHORT_S, np.random.default_rng(SEED))
     print(f"{n} flights x {SHORT_S:.0f} s, 8 m/s + Dryden moderate (seed {SEED}), "
           f"flown in {time.perf_counter() - t0:.1f} s")
-    keys = ("air_mass", "steady", "floor_causal", "nees_inside", "nees_below", "nees_mean", "k_as")
+    keys = ("air_mass", "air_mass_nowg", "steady", "floor_causal", "nees_inside", "nees_below",
+            "nees_mean", "k_as")
     summary: dict[str, list] = {name: [] for name in FILTERS}
     for i, f in enumerate(short):
-        for name, kw in FILTERS.items():
-            r = evaluate(f, EkfParams(**kw))
+        for name, make in FILTERS.items():
+            r = evaluate(f, make(f.case))
             summary[name].append(r)
-            print(_line(f"#{i} {name}", r, keys))
+            print(_line(f"#{i} {name}", r, keys) + f"  z2 {np.array2string(np.round(r['z2'], 2))}")
     for name, rs in summary.items():
         att = np.array([r["att"] for r in rs])
-        mean = {k: np.mean([r[k] for r in rs]) for k in rs[0] if k != "att"}
+        mean = {k: np.mean([r[k] for r in rs], axis=0) for k in rs[0] if k != "att"}
         print(f"{name:8s} over {n} flights: attitude RMS deg mean {np.round(att.mean(0), 3)} "
               f"max {np.round(att.max(0), 3)}; air-mass error mean {mean['air_mass']:.2f} max "
-              f"{np.max([r['air_mass'] for r in rs]):.2f} m/s; steady {mean['steady']:.2f} m/s "
+              f"{np.max([r['air_mass'] for r in rs]):.2f} m/s (without the vertical gust's image "
+              f"{mean['air_mass_nowg']:.2f}); steady {mean['steady']:.2f} m/s "
               f"(causal floor {mean['floor_causal']:.2f}); NEES inside "
-              f"{100 * mean['nees_inside']:.0f}%, below {100 * mean['nees_below']:.0f}%, "
-              f"mean {mean['nees_mean']:.1f}")
+              f"{100 * mean['nees_inside']:.1f}% (min {100 * np.min([r['nees_inside'] for r in rs]):.1f}),"
+              f" below {100 * mean['nees_below']:.1f}%, mean {mean['nees_mean']:.1f}; "
+              f"z2 {np.array2string(np.round(mean['z2'], 2))}")
 
     t1 = time.perf_counter()
     long = fly(cases(n), long_s, np.random.default_rng(SEED + 1))

@@ -87,6 +87,32 @@ def test_differential_against_filterpy_kalman_filter_on_a_linear_case():
             np.testing.assert_allclose(P, kf.P, rtol=1e-7, atol=1e-12)
 
 
+def test_the_specific_force_between_samples_is_velocity_noise_along_its_body_axes():
+    """An accelerometer step ``df`` adds ``c df^2 dt step_dt`` per *body* axis to the
+    velocity covariance (ekf docstring, c = accel_step_noise_scale): rolled 90 deg right,
+    a body-z step is velocity noise along NED east; nothing else changes; off with c = 0."""
+    x = _level_state()
+    x[6:10] = [math.cos(math.pi / 4), math.sin(math.pi / 4), 0.0, 0.0]  # roll +90 deg
+    P = np.eye(ekf.DIM_ERROR) * 0.01
+    accel, gyro, dt = np.array([0.0, -PARAMS.gravity, 0.0]), np.zeros(3), 0.02
+    _, P0 = ekf.predict(x, P, accel, gyro, dt, PARAMS)
+    _, P1 = ekf.predict(x, P, accel, gyro, dt, PARAMS, accel_step_b=np.array([0.0, 0.0, 2.0]))
+    dQ = P1 - P0
+    expect = np.zeros((ekf.DIM_ERROR, ekf.DIM_ERROR))
+    expect[4, 4] = PARAMS.accel_step_noise_scale * 4.0 * dt * dt  # body z -> NED east
+    np.testing.assert_allclose(dQ, expect, atol=1e-15)
+    _, P2 = ekf.predict(x, P, accel, gyro, dt / 4, PARAMS, accel_step_b=np.array([0.0, 0.0, 2.0]),
+                        step_dt=dt)  # one of four sub-steps of a longer interval
+    _, P3 = ekf.predict(x, P, accel, gyro, dt / 4, PARAMS)
+    assert math.isclose(P2[4, 4] - P3[4, 4], expect[4, 4] / 4, rel_tol=1e-9)
+    off = dataclasses.replace(PARAMS, accel_step_noise_scale=0.0)
+    _, P4 = ekf.predict(x, P, accel, gyro, dt, off, accel_step_b=np.array([5.0, 5.0, 5.0]))
+    _, P5 = ekf.predict(x, P, accel, gyro, dt, off)
+    assert np.array_equal(P4, P5)
+    with pytest.raises(EkfParamsError, match="accel_step_noise_scale"):
+        EkfParams(accel_step_noise_scale=-0.1)
+
+
 @settings(max_examples=40, deadline=None)
 @given(
     seed=st.integers(0, 2**32 - 1),
@@ -104,7 +130,7 @@ def test_covariance_stays_symmetric_positive_definite(seed, n, rate_scale, dt):
     for _ in range(n):
         gyro = rng.normal(0.0, rate_scale, 3)
         accel = rng.normal([0.0, 0.0, -9.8], 5.0)
-        x, P = ekf.predict(x, P, accel, gyro, dt, PARAMS)
+        x, P = ekf.predict(x, P, accel, gyro, dt, PARAMS, accel_step_b=rng.normal(0.0, 3.0, 3))
         which = rng.integers(0, 6)
         if which == 0:
             x, P, _ = ekf.update_gps_position(x, P, x[0:3] + rng.normal(0, 3, 3), 1.0, 2.0, 1e9)

@@ -22,7 +22,7 @@ from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
 
 from companiond.estimation import EkfParams, Health, initial_state, step
-from companiond.estimation.synthetic import FlightCase, fly
+from companiond.estimation.synthetic import FlightCase, fly, matched_params
 from companiond.model.frames import (
     R_ned_b_from_euler,
     R_ned_b_from_quaternion,
@@ -222,44 +222,58 @@ def test_moderate_turbulence_meets_the_attitude_target_on_several_flights(turbul
     assert np.mean(scale_err) < 0.04, scale_err
 
 
-@pytest.mark.parametrize(("name", "gust_sigma", "min_inside"), [
-    ("wind8", 1e-3, 0.90),
-    ("wind8_moderate", 2.12, 0.80),
-])
-def test_nees_inside_its_95_percent_bounds(flights, name, gust_sigma, min_inside):
-    """NEES of position, velocity and attitude (9 dof) with the noise the flight really has:
-    inside the two-sided 95% chi-square interval at least 90% of the time (issue 5).
-
-    Steady wind: no turbulence, so the matched gust intensity is ~0 (with the default
-    1.5 m/s the filter is conservative there: 79% inside, 21% below the interval); 91.6%,
-    mean 6.2. Moderate turbulence, gust intensity matched: 86.7% inside (mean 10.1,
-    slightly optimistic: the flight's vertical gust has no state; with the NED gust state
-    84%, mean 10.9); without a gust state (one wind state, ``gust_sigma`` ~ 0) 41%, mean 50.
-    """
-    f = flights[name]
-    c = f.case
-    rate = 50.0
-    params = EkfParams(
-        gyro_noise=2.0 * c.gyro_noise / math.sqrt(rate),
-        accel_noise=2.0 * c.accel_noise / math.sqrt(rate),
-        gps_position_noise=c.gps_noise_ne, gps_altitude_noise=c.gps_noise_d,
-        gps_velocity_noise=c.gps_vel_noise, baro_noise=0.5, airspeed_noise=0.5,
-        heading_noise=c.heading_noise, sideslip_noise=0.5, wind_walk=0.05, position_walk=0.01,
-        gust_sigma=gust_sigma,
-    )
-    T, X, P, _, _, origin = _run(f, params)
-    e = _errors(f, T, X, origin)
-    idx = list(range(9))
-    err = np.concatenate([e["p"], e["v"], e["th"]], axis=1)[:, idx]
+def _nees(flight, params):
+    """9-dof NEES (position, velocity, attitude) after the settling time, the share of it
+    inside the two-sided 95% chi-square interval, and each component's mean normalised
+    squared error ``e_i^2 / P_ii`` (1 when consistent)."""
+    T, X, P, _, _, origin = _run(flight, params)
+    e = _errors(flight, T, X, origin)
     sel = T[0] + SETTLE_S <= T
-    Pb = P[sel][:, idx][:, :, idx]
-    nees = np.einsum("ki,ki->k", err[sel], np.linalg.solve(Pb, err[sel][..., None])[..., 0])
-    lo, hi = chi2.ppf(0.025, len(idx)), chi2.ppf(0.975, len(idx))
-    inside = np.mean((nees >= lo) & (nees <= hi))
-    print(f"\n{name} NEES ({len(idx)} dof): mean {nees.mean():.2f} (expect {len(idx)}), inside "
-          f"[{lo:.2f}, {hi:.2f}] {inside * 100:.1f}% of the time")
-    assert inside >= min_inside
-    assert 0.5 * len(idx) < nees.mean() < 2.0 * len(idx)
+    err = np.concatenate([e["p"], e["v"], e["th"]], axis=1)[sel]
+    Pb = P[sel][:, :9, :9]
+    nees = np.einsum("ki,ki->k", err, np.linalg.solve(Pb, err[..., None])[..., 0])
+    lo, hi = chi2.ppf(0.025, 9), chi2.ppf(0.975, 9)
+    inside = float(np.mean((nees >= lo) & (nees <= hi)))
+    z2 = np.mean(err**2 / np.diagonal(Pb, axis1=1, axis2=2), axis=0)
+    return nees, inside, z2
+
+
+@pytest.mark.parametrize("name", ["wind8", "wind8_moderate"])
+def test_nees_inside_its_95_percent_bounds(flights, name):
+    """NEES of position, velocity and attitude (9 dof) with the noise the flight really has
+    (``synthetic.matched_params``): inside the two-sided 95% chi-square interval at least
+    90% of the time (issue 5).
+
+    Steady 8 m/s: 96.7% inside, mean 7.4. Moderate turbulence: 92.0%, mean 7.5. Before
+    the specific force between samples had its process noise (``accel_step_noise_scale``,
+    ekf docstring): 72.9%, mean 14.8, the down velocity's normalised squared error 5.8
+    (every other component 0.5-1.5); with the previous test tuning (gyro and accelerometer
+    noise 2x, GPS noise grown in turns), which hid part of it and made the attitude
+    conservative: 86.7%, mean 10.1, down velocity 3.5. Without a gust state 41%, mean 50.
+    """
+    nees, inside, z2 = _nees(flights[name], matched_params(flights[name].case))
+    print(f"\n{name} NEES (9 dof): mean {nees.mean():.2f} (expect 9), inside "
+          f"{inside * 100:.1f}%; e^2/P per component {np.round(z2, 2)}")
+    assert inside >= 0.90
+    assert 0.5 * 9 < nees.mean() < 1.5 * 9
+    assert np.all(z2 < 2.0), z2  # no component overconfident (the down velocity was 5.8)
+
+
+def test_nees_in_moderate_turbulence_on_several_flights(turbulent_flights):
+    """The consistency target on three more Dryden-moderate flights (other realisations and
+    wind directions): 95.7 / 96.4 / 90.9% inside (before the specific-force term 66.9 /
+    75.7 / 82.6%, down velocity e^2/P 5.6 / 4.3 / 3.1). The vertical gust is the
+    turbulence's effect on the vertical channel: the down velocity stays consistent."""
+    shares = []
+    for i, f in enumerate(turbulent_flights):
+        nees, inside, z2 = _nees(f, matched_params(f.case))
+        print(f"\nmoderate #{i} NEES mean {nees.mean():.2f}, inside {inside * 100:.1f}%; "
+              f"e^2/P {np.round(z2, 2)}")
+        shares.append(inside)
+        assert inside >= 0.85, (i, inside)
+        assert 0.5 < z2[5] < 2.0, (i, z2)  # down velocity
+        assert np.all(z2 < 2.0), (i, z2)
+    assert np.mean(shares) >= 0.90, shares
 
 
 def test_gps_outage_dead_reckons_and_recovers(flights):

@@ -28,6 +28,30 @@ Predict (per IMU sample, Sola 2017 eq. 260-269; Groves 2013 eq. 14.63)::
     q  = q (x) exp(omega dt)
     F  = I + A dt,  A[dv,dth] = -[R f]x, A[dv,db_a] = -R, A[dth,db_g] = -R, A[dp,dv] = I
 
+The specific force between samples: the IMU samples ``f`` at instants and the velocity
+integrates it through the chord of consecutive samples (the trapezoid; estimator.py). In
+turbulence the specific force is not smooth: lift follows the angle of attack, which follows
+the vertical gust ``w_g``, and Dryden gusts (first-order longitudinal, the synthetic
+flights' first-order ``w_g`` too) are continuous but not differentiable. For such a rough
+force the integral of its departure from the chord over one interval is a Brownian bridge's,
+of variance ``E[df^2] dt^2 / 12`` per axis, with ``df`` the force's step over the interval,
+and independent from interval to interval. The filter adds exactly that, measured on the
+samples themselves (``df`` = the accelerometer's step, body axes), to the velocity's
+process noise::
+
+    Q[dv, dv] += R diag(c df_b^2) R' dt^2,   c = accel_step_noise_scale = 1/12
+
+Smooth motion (calm air, a turn entry) has ``df ~ f' dt`` and adds nothing noticeable; a
+faster IMU adds less (``df^2 dt^2 ~ dt^3``), as it should. Measured in 8 m/s + Dryden
+moderate (synthetic flights, 50 Hz IMU): the trapezoid's velocity error has a density of
+0.060 m/s^2/sqrt(Hz) down and 0.017-0.019 horizontally, against 0.005 from the
+accelerometer's own noise (0.005 everywhere in calm air): most of it is the vertical gust's,
+through the lift, which no sensor but the IMU sees and which has no state. Without this
+term the down velocity's normalised squared error was 3.1-5.8 on nine such flights (noise
+otherwise matched, tests/test_estimation_synthetic.py), the one overconfident component
+of the NEES; with it 0.7-1.2 (with c = 1/4, the worst case of a force jump synchronous
+with the sample, 0.4-0.6: conservative).
+
 Wind and turbulence: the pitot and the zero-sideslip constraint see only the *local* air
 mass. In Dryden turbulence that differs from the steady wind by a correlated disturbance
 of ~2-3 m/s RMS with a correlation time ``L / Va`` (200-500 m at 25 m/s: 8-20 s). A single
@@ -223,8 +247,15 @@ def air_velocity_ned(x: np.ndarray, R: np.ndarray | None = None) -> np.ndarray:
 
 def gust_decay(x: np.ndarray, dt: float, params, R: np.ndarray | None = None) -> float:
     """Gauss-Markov decay ``exp(-dt / tau)`` of the gust over ``dt``, ``tau = L / Va`` [-]."""
-    u = air_velocity_ned(x, R)
-    va = max(math.sqrt(u @ u), params.min_flight_speed_m_s)
+    if R is None:
+        R = _R_ned_b(x[Q_])
+    # air_velocity_ned in scalars (the predict's hot path: ~4x faster than on 3-vectors)
+    (r00, r01, _), (r10, r11, _), (r20, r21, _) = R.tolist()
+    vn, ve, vd, wn, we, gu, gv = x[3], x[4], x[5], x[16], x[17], x[20], x[21]
+    un = vn - wn - r00 * gu - r01 * gv
+    ue = ve - we - r10 * gu - r11 * gv
+    ud = vd - r20 * gu - r21 * gv
+    va = max(math.sqrt(un * un + ue * ue + ud * ud), params.min_flight_speed_m_s)
     return math.exp(-dt * va / params.gust_length_m)
 
 
@@ -260,7 +291,22 @@ def process_noise(dt: float, params, decay: float | None = None,
         gust_sigma = params.gust_sigma
     if decay is None:
         decay = math.exp(-dt * params.min_flight_speed_m_s / params.gust_length_m)
-    q = np.empty(DIM_ERROR)
+    q = _noise_densities(params) * dt
+    q[DG] = gust_sigma**2 * (1.0 - decay * decay)
+    return np.diag(q)
+
+
+_densities_of: tuple = (None, None)  # (params, its squared densities): the last one asked
+
+
+def _noise_densities(params) -> np.ndarray:
+    """Squared process-noise densities per error state (the gust's 0) [units^2/s], computed
+    once per ``params`` object (it is frozen; the predict asks for it at the IMU rate)."""
+    global _densities_of
+    cached, q = _densities_of
+    if cached is params:
+        return q
+    q = np.zeros(DIM_ERROR)
     q[DP] = params.position_walk**2
     q[DV] = params.accel_noise**2
     q[DTH] = params.gyro_noise**2
@@ -269,13 +315,13 @@ def process_noise(dt: float, params, decay: float | None = None,
     q[DW] = params.wind_walk**2
     q[DK] = params.airspeed_scale_walk**2
     q[DB] = params.baro_bias_walk**2
-    q *= dt
-    q[DG] = gust_sigma**2 * (1.0 - decay * decay)
-    return np.diag(q)
+    q.flags.writeable = False
+    _densities_of = (params, q)  # one tuple: atomic for another thread
+    return q
 
 
 def predict(x: np.ndarray, P: np.ndarray, accel_b, gyro_b, dt: float, params,
-            gust_sigma: float | None = None):
+            gust_sigma: float | None = None, accel_step_b=None, step_dt: float | None = None):
     """Strapdown propagation of the nominal state and its error covariance over ``dt``.
 
     Parameters
@@ -286,30 +332,85 @@ def predict(x: np.ndarray, P: np.ndarray, accel_b, gyro_b, dt: float, params,
     gyro_b : (3,) angular rate, body FRD [rad/s].
     dt : interval [s], from the IMU time stamps.
     params : :class:`~companiond.estimation.params.EkfParams`.
-    gust_sigma : turbulence intensity [m/s] (the estimator adapts it); None: the params'.
+    gust_sigma : turbulence intensity [m/s]; None: the params'.
+    accel_step_b : (3,) the accelerometer's step from the previous sample to this one, body
+        [m/s^2]: the specific force between samples is uncertain by
+        ``accel_step_noise_scale * accel_step_b^2 * dt * step_dt`` per body axis
+        (module docstring); None: no such term.
+    step_dt : the whole sample interval [s] the step spans, when it is integrated in several
+        sub-steps of ``dt``; None: ``dt``.
 
     Returns
     -------
     (x, P) after the interval.
     """
-    accel_b = np.asarray(accel_b, float)
-    gyro_b = np.asarray(gyro_b, float)
-    q = x[Q_]
-    R = _R_ned_b(q)
-    f_b = accel_b - x[BA_]
-    f_ned = R @ f_b
-    a_ned = f_ned.copy()
-    a_ned[2] += params.gravity  # a = R f + g (NED, g down)
+    # The nominal state in Python floats: on 3-vectors numpy's per-call overhead is most of
+    # the cost (this runs at the IMU rate; bench_ekf.py)
+    (pn, pe, pd, vn, ve, vd, e0, e1, e2, e3, bgx, bgy, bgz, bax, bay, baz,
+     wn, we, _, _, gu, gv) = x.tolist()
+    ax, ay, az = accel_b.tolist() if isinstance(accel_b, np.ndarray) else map(float, accel_b)
+    wx, wy, wz = gyro_b.tolist() if isinstance(gyro_b, np.ndarray) else map(float, gyro_b)
+    # R = R_ned_b(q) (B&M eq. B.6, as _R_ned_b)
+    r00 = e0 * e0 + e1 * e1 - e2 * e2 - e3 * e3
+    r01 = 2.0 * (e1 * e2 - e3 * e0)
+    r02 = 2.0 * (e1 * e3 + e2 * e0)
+    r10 = 2.0 * (e1 * e2 + e3 * e0)
+    r11 = e0 * e0 - e1 * e1 + e2 * e2 - e3 * e3
+    r12 = 2.0 * (e2 * e3 - e1 * e0)
+    r20 = 2.0 * (e1 * e3 - e2 * e0)
+    r21 = 2.0 * (e2 * e3 + e1 * e0)
+    r22 = e0 * e0 - e1 * e1 - e2 * e2 + e3 * e3
+    fx, fy, fz = ax - bax, ay - bay, az - baz  # f = accel - b_a (body)
+    fn = r00 * fx + r01 * fy + r02 * fz  # R f (NED)
+    fe = r10 * fx + r11 * fy + r12 * fz
+    fd = r20 * fx + r21 * fy + r22 * fz
+    an, ae, ad = fn, fe, fd + params.gravity  # a = R f + g (NED, g down)
+    h = 0.5 * dt * dt
+    # gust decay exp(-dt Va / L), Va = |v - w - R [u_g, v_g, 0]| (gust_decay)
+    un = vn - wn - r00 * gu - r01 * gv
+    ue = ve - we - r10 * gu - r11 * gv
+    ud = vd - r20 * gu - r21 * gv
+    va = max(math.sqrt(un * un + ue * ue + ud * ud), params.min_flight_speed_m_s)
+    decay = math.exp(-dt * va / params.gust_length_m)
     x_new = x.copy()
-    v = x[V_]
-    x_new[P_] = x[P_] + v * dt + (0.5 * dt * dt) * a_ned  # p' = v
-    x_new[V_] = v + a_ned * dt  # v' = R f + g
-    x_new[Q_] = _normalised(_quat_mul(q, _quat_exp((gyro_b - x[BG_]) * dt)))  # q' = q (x) w/2
-    decay = gust_decay(x, dt, params, R)
-    x_new[G_] = decay * x[G_]  # gust' = -gust / tau
+    x_new[0:6] = (pn + vn * dt + h * an, pe + ve * dt + h * ae, pd + vd * dt + h * ad,
+                  vn + an * dt, ve + ae * dt, vd + ad * dt)  # p' = v, v' = R f + g
+    # q' = q (x) exp((gyro - b_g) dt)  (w/2 kinematics; _quat_exp, _quat_mul, _normalised)
+    tx, ty, tz = (wx - bgx) * dt, (wy - bgy) * dt, (wz - bgz) * dt
+    angle = math.sqrt(tx * tx + ty * ty + tz * tz)
+    if angle < 1e-9:
+        b0, b1, b2, b3 = 1.0, 0.5 * tx, 0.5 * ty, 0.5 * tz
+    else:
+        sa = math.sin(0.5 * angle) / angle
+        b0, b1, b2, b3 = math.cos(0.5 * angle), sa * tx, sa * ty, sa * tz
+    q0 = e0 * b0 - e1 * b1 - e2 * b2 - e3 * b3
+    q1 = e0 * b1 + e1 * b0 + e2 * b3 - e3 * b2
+    q2 = e0 * b2 - e1 * b3 + e2 * b0 + e3 * b1
+    q3 = e0 * b3 + e1 * b2 - e2 * b1 + e3 * b0
+    norm = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
+    if q0 < 0.0:
+        norm = -norm
+    x_new[6:10] = (q0 / norm, q1 / norm, q2 / norm, q3 / norm)
+    x_new[20] = decay * gu  # gust' = -gust / tau
+    x_new[21] = decay * gv
 
-    F = _transition(R, f_ned, dt, decay)
-    _, P_new = _kf_predict(_ZERO_DX, P, F, process_noise(dt, params, decay, gust_sigma))  # P = F P F' + Q
+    R = np.array([[r00, r01, r02], [r10, r11, r12], [r20, r21, r22]])
+    F = _transition(R, np.array([fn, fe, fd]), dt, decay)
+    Q = process_noise(dt, params, decay, gust_sigma)
+    if accel_step_b is not None:  # the specific force between samples (module docstring)
+        sx, sy, sz = (accel_step_b.tolist() if isinstance(accel_step_b, np.ndarray)
+                      else map(float, accel_step_b))
+        c = params.accel_step_noise_scale * dt * (dt if step_dt is None else step_dt)
+        dx_, dy_, dz_ = c * sx * sx, c * sy * sy, c * sz * sz
+        # R diag(d) R' (symmetric: six products)
+        m00 = r00 * r00 * dx_ + r01 * r01 * dy_ + r02 * r02 * dz_
+        m01 = r00 * r10 * dx_ + r01 * r11 * dy_ + r02 * r12 * dz_
+        m02 = r00 * r20 * dx_ + r01 * r21 * dy_ + r02 * r22 * dz_
+        m11 = r10 * r10 * dx_ + r11 * r11 * dy_ + r12 * r12 * dz_
+        m12 = r10 * r20 * dx_ + r11 * r21 * dy_ + r12 * r22 * dz_
+        m22 = r20 * r20 * dx_ + r21 * r21 * dy_ + r22 * r22 * dz_
+        Q[DV, DV] += np.array([[m00, m01, m02], [m01, m11, m12], [m02, m12, m22]])
+    _, P_new = _kf_predict(_ZERO_DX, P, F, Q)  # P = F P F' + Q
     return x_new, 0.5 * (P_new + P_new.T)
 
 

@@ -10,11 +10,12 @@ replay and by tests without asyncio. Each sample goes through the same three sta
    ``"<sensor>:<reason>"`` in :attr:`EstimatorState.counts`. An IMU time stamp going back by
    more than ``reboot_backwards_s`` is a vehicle reboot: the filter re-initialises.
 2. **Fusion** (:mod:`companiond.estimation.ekf`): IMU samples predict (``dt`` from their
-   time stamps, sub-stepped across gaps); GPS position and velocity update against the
-   nominal state at the fix's time of validity (``time_s - gps_delay_s``), read from a
-   short delayed-state history, with their noise grown by the horizontal acceleration
-   (EKF3's manoeuvre scaling: a timing error is a velocity error in a turn); baro,
-   airspeed (only in flight, never from a dead pitot),
+   time stamps, sub-stepped across gaps; the accelerometer's step from the last accepted
+   sample is the specific force's uncertainty between the samples); GPS position and
+   velocity update against the nominal state at the fix's time of validity
+   (``time_s - gps_delay_s``), read from a short delayed-state history, with their noise
+   grown by the horizontal acceleration (EKF3's manoeuvre scaling: a timing error is a
+   velocity error in a turn); baro, airspeed (only in flight, never from a dead pitot),
    the compass (tilt-compensated heading, with ``mag_declination_rad``), the autopilot's
    heading (only while no compass heading was accepted in the last two compass periods: it is the
    autopilot's fusion of that same compass) and a zero-sideslip pseudo-measurement update
@@ -492,8 +493,10 @@ def _imu_step(state: EstimatorState, sample: Imu, params: EkfParams) -> Estimato
         accel_mid, gyro_mid = 0.5 * (accel + last[1]), 0.5 * (gyro + last[2])
     else:
         accel_mid, gyro_mid = accel, gyro
+    accel_step = None if last is None else accel - last[1]
     for _ in range(n_sub):
-        x, P = ekf.predict(x, P, accel_mid, gyro_mid, h, params)
+        x, P = ekf.predict(x, P, accel_mid, gyro_mid, h, params, accel_step_b=accel_step,
+                           step_dt=dt)
     max_wind_var = params.max_wind_sigma**2
     P = _cap_variance(_cap_variance(P, 15, max_wind_var), 16, max_wind_var)
     history = np.empty_like(state.history)

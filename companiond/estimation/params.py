@@ -45,6 +45,10 @@ class EkfParams:
     accel_noise: float = 0.038  # accelerometer white noise [m/s^2/sqrt(Hz)] -> velocity RW
     gyro_bias_walk: float = 1e-4  # gyro bias random walk [rad/s^2/sqrt(Hz)]
     accel_bias_walk: float = 2e-3  # accelerometer bias random walk [m/s^3/sqrt(Hz)]
+    #: the specific force between IMU samples: velocity noise ``c df^2 dt^2`` per body axis
+    #: from the accelerometer's step ``df`` over the interval; 1/12 is a rough (Dryden-gust
+    #: driven) force's Brownian bridge (ekf docstring); 0: off [-]
+    accel_step_noise_scale: float = 1.0 / 12.0
     wind_walk: float = 0.022  # steady horizontal wind random walk [m/s^2/sqrt(Hz)] (EKF3's)
     # turbulence: a first-order Gauss-Markov gust along body x and y next to the steady wind
     # (ekf docstring); MIL-F-8785C low altitude: sigma_u = sigma_v, L_u = L_v
@@ -157,7 +161,8 @@ class EkfParams:
             elif f.name == "mag_declination_rad":
                 if abs(value) > math.pi:
                     raise EkfParamsError(f"EkfParams.{f.name}: {value} must be within +/-pi")
-            elif f.name in ("gps_delay_s",):
+            elif f.name in ("gps_delay_s", "accel_step_noise_scale", "gps_velocity_accel_scale_s",
+                            "gps_position_accel_scale_s2"):  # 0: off
                 if value < 0.0:
                     raise EkfParamsError(f"EkfParams.{f.name}: {value} must be >= 0")
             elif value <= 0.0:

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from companiond.estimation.params import EkfParams
 from companiond.model.airframe import Airframe, load_airframe
 from companiond.model.atmosphere import isa_pressure_pa
 from companiond.model.dynamics import air_data, forces_moments, rk4_step
@@ -32,7 +33,7 @@ from companiond.model.frames import (
 )
 from hal.samples import Attitude, GlobalPosition, GpsFix, Imu, Magnetometer, Pressure, VfrHud
 
-__all__ = ["FlightCase", "SyntheticFlight", "fly"]
+__all__ = ["FlightCase", "SyntheticFlight", "fly", "matched_params"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -76,6 +77,37 @@ class SyntheticFlight:
     airspeed: np.ndarray  # (K,) true airspeed [m/s]
     samples: tuple  # hal.samples objects in time order
     ref: tuple[float, float, float]  # lat_deg, lon_deg, alt_m of the NED origin
+    #: (K, 3) the gust in body axes [u_g, v_g, w_g] [m/s] (held over each step; the first
+    #: two are what the filter's ``gust_b`` state represents, w_g has no state)
+    gust_b: np.ndarray | None = None
+
+
+def matched_params(case: FlightCase, rate_hz: float = 50.0, **changes) -> EkfParams:
+    """The EKF tuned to a flight's own noise, for consistency (NEES) tests [EkfParams].
+
+    A NEES test asks whether the filter's covariance describes its errors *given the true
+    noise*; the defaults are those of real parts, larger than these flights' (with them the
+    NEES is mostly below its interval). Exact where the synthetic noise is white and the
+    filter models it exactly: gyro and accelerometer densities ``sigma / sqrt(rate_hz)``
+    (per-sample sigma at the IMU rate), GPS noises, the heading's; the gust intensity
+    ``gust_sigma_b[0]`` (~0 in steady wind); no manoeuvre growth of the GPS noise (it covers
+    a GPS-to-IMU timing error these flights do not have). With margins where the flight has
+    what the filter does not model: baro 0.5 m (0.3 m white, the ISA datum), pitot 0.5 m/s
+    (0.3 m/s white, the vertical gust's second-order part), sideslip 0.5 m/s (the true
+    lateral air velocity, 0.2-0.6 m/s RMS and correlated: it is not white), wind walk 0.05.
+    ``changes`` override any field.
+    """
+    kw = dict(
+        gyro_noise=case.gyro_noise / math.sqrt(rate_hz),
+        accel_noise=case.accel_noise / math.sqrt(rate_hz),
+        gps_position_noise=case.gps_noise_ne, gps_altitude_noise=case.gps_noise_d,
+        gps_velocity_noise=case.gps_vel_noise, gps_velocity_accel_scale_s=0.0,
+        gps_position_accel_scale_s2=0.0, baro_noise=0.5, airspeed_noise=0.5,
+        heading_noise=case.heading_noise, sideslip_noise=0.5, wind_walk=0.05,
+        position_walk=0.01, gust_sigma=max(case.gust_sigma_b[0], 1e-3),
+    )
+    kw.update(changes)
+    return EkfParams(**kw)
 
 
 def _bank_schedule(t_rel: np.ndarray) -> np.ndarray:
@@ -221,4 +253,4 @@ def _sensors(case, t, x, gust_b, delta, wind, airframe, g, mass, rng, ref) -> Sy
     return SyntheticFlight(
         case=case, t=t, p_ned=x[:, 0:3].copy(), v_ned=v_ned,
         euler=np.column_stack([phi, theta, psi]), wind_ned=wind_total, airspeed=ad.Va,
-        samples=tuple(samples), ref=tuple(ref))
+        samples=tuple(samples), ref=tuple(ref), gust_b=np.array(gust_b, float))
