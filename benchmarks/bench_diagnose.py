@@ -18,6 +18,9 @@ diagnosis time (issue 8: under 60 s on this machine).
     /opt/venv/bin/python benchmarks/bench_diagnose.py [--n 50] [--dir /tmp/diag-bench] [--jobs 2]
     /opt/venv/bin/python benchmarks/bench_diagnose.py --generate-only --dir DIR   # the set only
     /opt/venv/bin/python benchmarks/bench_diagnose.py --score-only --dir DIR      # saved results
+    /opt/venv/bin/python benchmarks/bench_diagnose.py --long-only --dir DIR       # 5-minute timing
+
+Each diagnosis runs with one BLAS thread per process, as ``companiond diagnose`` does.
 
 Figures are printed, never asserted (STYLE.md: performance lives in benchmarks/).
 """
@@ -33,7 +36,11 @@ from collections import defaultdict
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-import numpy as np
+# as `companiond diagnose` does (companiond/commands/diagnose.py): one BLAS thread per process
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import numpy as np  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 AIRFRAMES = ("aerosonde", str(REPO / "companiond" / "diagnose" / "airframes" / "trainer.toml"),
@@ -216,12 +223,17 @@ def long_recording(folder: Path) -> None:
     if not path.exists():
         write_recording(fly("aerosonde", [E("actuator_lag", "elevator", {"tau_s": 0.08})],
                             duration_s=300.0, seed=77), path)
-    t0 = time.monotonic()
+    load0 = os.getloadavg()[0]
+    t0, c0 = time.monotonic(), os.times()
     doc = diagnose_recording(path, load_airframe("aerosonde")).document
+    wall, c1 = time.monotonic() - t0, os.times()
+    cpu = (c1.user - c0.user) + (c1.system - c0.system)
     top = next((f"{f['effect']}/{f['target']} {f['params']}" for f in doc["findings"]
                 if f["significant"]), "none")
-    print(f"5-minute 50 Hz recording (elevator lag 80 ms): diagnosed in {time.monotonic() - t0:.1f} s "
-          f"(CPU count {os.cpu_count()}); top finding {top}")
+    # other work on the machine stretches the wall time: the load and the CPU time say how much
+    print(f"5-minute 50 Hz recording (elevator lag 80 ms): diagnosed in {wall:.1f} s "
+          f"(CPU {cpu:.1f} s of which system {c1.system - c0.system:.1f} s; CPU count {os.cpu_count()}, "
+          f"load average {load0:.2f} before, {os.getloadavg()[0]:.2f} after); top finding {top}")
 
 
 def main(argv=None) -> int:
@@ -231,12 +243,16 @@ def main(argv=None) -> int:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--generate-only", action="store_true")
     ap.add_argument("--skip-long", action="store_true", help="skip the 5-minute timing")
+    ap.add_argument("--long-only", action="store_true", help="only the 5-minute timing")
     ap.add_argument("--score-only", action="store_true",
                     help="score the diagnoses already saved in DIR (a partial run)")
     args = ap.parse_args(argv)
     folder = Path(args.dir)
     folder.mkdir(parents=True, exist_ok=True)
     items = plan(args.n)
+    if args.long_only:
+        long_recording(folder)
+        return 0
     if args.generate_only:
         for item in items:
             print(_generate(item, folder))

@@ -19,6 +19,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import os
+
+    # The diagnosis batches its work itself (candidate models x windows); a multi-threaded
+    # BLAS only adds threads that spin for the small matrix products it does on 2 cores.
+    # Set before numpy loads (the user's own setting wins).
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
     import json
     import time
     from pathlib import Path

@@ -16,9 +16,16 @@ give, for each catalog effect, the cost reduction of a Gauss-Newton step over *a
 windows: all of them (the effect is there from the start) or windows ``w >= s`` (the effect
 starts at window ``s``). The best ``s`` is a change-point estimate of the onset.
 
+The one-parameter effects are also evaluated on a coarse grid over their plausible range
+(large effects are far outside the linearisation), on every second window.
+
 *Refinement.* The best few candidates are fitted with ``scipy.optimize.least_squares``
-(Jacobian by batched finite differences); an onset is then refined on a 0.1 s grid around
-the change point (the centre of the interval of onsets the data cannot tell apart). A lag
+(Jacobian by batched finite differences; several candidates' fits run in lockstep, their
+candidate rows flown as one batch per iteration); a screened candidate far below the
+selection threshold or below the first candidate's fitted reduction is not fitted. An
+onset is then refined on a 0.1 s grid around the change point (the centre of the interval
+of onsets the data cannot tell apart); since every window is simulated on its own, a
+cost as a function of the onset needs only the windows around it flown once per onset. A lag
 or a transport delay is compared with the other form on the same channel by the global
 minimum of each one's cost over the same windows (their linearised screening gains are
 nearly identical, so only the data can choose). The Cramer-Rao bound ``s^2 (J^T J)^-1``,
@@ -36,6 +43,7 @@ Pure numpy/scipy; no I/O.
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -49,6 +57,7 @@ from companiond.diagnose.model import (
     nominal_params,
     param_index,
     simulate_windows,
+    warmup_steps,
 )
 from companiond.model.airframe import Airframe
 
@@ -64,6 +73,14 @@ _DIVERGED = 1e4  # weighted residual given to a sample whose simulation diverged
 P_VALUE = 1e-4
 MIN_GAIN = 0.05  # the effect must remove at least 5 % of the cost above the noise level
 MIN_REL = 0.01  # ... and at least 1 % of the whole cost
+#: Aircraft (candidates x windows) flown per batch; measured on the 5-minute benchmark
+#: recording: 1500 integrates ~1/3 faster per aircraft than batches of 10 000.
+BATCH_AIRCRAFT = 1500
+#: The screening's coarse grid flies every GRID_STRIDE-th window (see screen()).
+GRID_STRIDE = 2
+#: A screened gain below this fraction of the selection threshold or of a reduction already
+#: fitted is not fitted (see explain()).
+_SCREEN_TOLERANCE = 0.25
 
 
 def _progress(cb, text):
@@ -84,27 +101,64 @@ class Problem:
     scale: np.ndarray  # (m,) weight scale per channel
     catalog: tuple[CatalogEntry, ...]
     evals: int = 0
+    #: the last few single-model simulations on all windows (the report asks for the same
+    #: models' fits, costs and residuals several times); not copied by dataclasses.replace
+    _memo: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     @property
     def ch_idx(self) -> list[int]:
         return [OUTPUT_CHANNELS.index(c) for c in self.channels]
 
     def simulate(self, params: np.ndarray, starts: np.ndarray | None = None):
+        params = np.atleast_2d(np.asarray(params, float))
+        key = params.tobytes() if starts is None and params.shape[0] == 1 else None
+        if key is not None and key in self._memo:
+            return self._memo[key]
         starts = self.starts if starts is None else starts
-        self.evals += int(np.atleast_2d(params).shape[0])
-        return simulate_windows(self.flight.arrays, starts, self.n_steps, self.airframe, params,
-                                self.substeps)
+        self.evals += int(params.shape[0])
+        out = simulate_windows(self.flight.arrays, starts, self.n_steps, self.airframe, params,
+                               self.substeps)
+        if key is not None:
+            for a in out:
+                a.flags.writeable = False
+            if len(self._memo) >= 4:
+                self._memo.pop(next(iter(self._memo)))
+            self._memo[key] = out
+        return out
 
     def residuals(self, params: np.ndarray, starts: np.ndarray | None = None) -> np.ndarray:
-        """Weighted residuals ``(C, W, n_steps, m)`` (the initial sample, fixed, left out)."""
+        """Weighted residuals ``(C, W, n_steps, m)`` (the initial sample, fixed, left out).
+
+        The candidates are flown in batches of about :data:`BATCH_AIRCRAFT` aircraft
+        (candidates x windows): a batch that fits the processor's caches integrates faster
+        per aircraft than one huge batch, and its temporaries are reused instead of being
+        mapped and unmapped at every step. Every window is simulated on its own, so the
+        split does not change the result.
+        """
+        params = np.atleast_2d(np.asarray(params, float))
+        W = (self.starts if starts is None else np.asarray(starts)).size
+        C = params.shape[0]
+        ci = self.ch_idx
+        out = np.empty((C, W, self.n_steps, len(ci)))
+        per = max(1, BATCH_AIRCRAFT // max(W, 1))
+        inv_scale = 1.0 / self.scale
         with np.errstate(all="ignore"):
-            pred, meas = self.simulate(params, starts)
-            ci = self.ch_idx
-            e = (pred[:, :, 1:, ci] - meas[:, :, 1:, ci]) / self.scale
-            # a diverged candidate is a bad fit, not a missing sample
-            e = np.where(np.isfinite(pred[:, :, 1:, ci]), e, _DIVERGED)
-            e = np.where(np.isfinite(meas[:, :, 1:, ci]), e, 0.0)
-            return np.clip(e, -_DIVERGED, _DIVERGED)
+            for c0 in range(0, C, per):
+                pred, meas = self.simulate(params[c0 : c0 + per], starts)
+                p = pred[:, :, 1:][..., ci]
+                m = meas[:, :, 1:][..., ci]
+                e = out[c0 : c0 + per]
+                np.subtract(p, m, out=e)
+                e *= inv_scale
+                # a diverged candidate is a bad fit, not a missing sample
+                bad = ~np.isfinite(p)
+                if bad.any():
+                    e[bad] = _DIVERGED
+                missing = ~np.isfinite(m)
+                if missing.any():
+                    e[missing] = 0.0
+                np.clip(e, -_DIVERGED, _DIVERGED, out=e)
+        return out
 
     @property
     def window_times(self) -> np.ndarray:
@@ -328,8 +382,12 @@ def screen(problem: Problem, base: np.ndarray, exclude: set[str], progress=None)
                     best = (gs, entry, s, ds)
         out.append(best)
         starts_only.append((gain, entry, None, delta))
-    # non-linear check of the one-parameter effects on a coarse grid (large mismatches are
-    # far outside the Gauss-Newton step's validity)
+    # Non-linear check of the one-parameter effects on a coarse grid over their plausible
+    # range (large mismatches are far outside the Gauss-Newton step's validity). Every grid
+    # point is a large departure whose cost change is many times the noise, so every
+    # GRID_STRIDE-th window measures it as well as all of them: the per-window changes are
+    # summed over that subset and scaled to the whole set (a change point on the subset is
+    # one of its windows; the fit's onset refinement then searches all of them).
     grid_rows, grid_keys = [], []
     for entry in problem.catalog:
         if entry.key in exclude or len(entry.params) != 1:
@@ -344,17 +402,21 @@ def screen(problem: Problem, base: np.ndarray, exclude: set[str], progress=None)
             grid_rows.append(th)
             grid_keys.append((entry, v - v0))
     if grid_rows:
-        rg = problem.residuals(np.array(grid_rows))
-        cw0 = np.sum(r0.reshape(W, -1) ** 2, axis=1)
-        cw = np.sum(rg.reshape(len(grid_rows), W, -1) ** 2, axis=2)  # (G, W)
+        sub = np.arange(0, W, GRID_STRIDE if W >= 4 * GRID_STRIDE else 1)  # windows flown
+        Ws = sub.size
+        rg = problem.residuals(np.array(grid_rows), problem.starts[sub])
+        cw0 = np.sum(r0.reshape(W, -1) ** 2, axis=1)[sub]
+        cw = np.sum(rg.reshape(len(grid_rows), Ws, -1) ** 2, axis=2)  # (G, Ws)
+        scale = W / Ws
         best_by_key: dict = {}
         for gi, (entry, dv) in enumerate(grid_keys):
-            d = cw0 - cw[gi]
+            d = (cw0 - cw[gi]) * scale
             g_start = float(d.sum())
             tail = np.cumsum(d[::-1])[::-1]
-            s_best = int(np.argmax(tail[1 : W - 2])) + 1 if W >= 4 else 0
-            g_onset = float(tail[s_best]) if W >= 4 else -np.inf
-            for g, s_idx in ((g_start, None), (g_onset, s_best if W >= 4 else None)):
+            s_best = int(np.argmax(tail[1 : Ws - 2])) + 1 if Ws >= 4 else 0
+            g_onset = float(tail[s_best]) if Ws >= 4 else -np.inf
+            s_full = int(sub[s_best]) if Ws >= 4 else None
+            for g, s_idx in ((g_start, None), (g_onset, s_full)):
                 if entry.key not in best_by_key or g > best_by_key[entry.key][0]:
                     best_by_key[entry.key] = (g, entry, s_idx, np.array([dv]))
             if g_start > 0:
@@ -380,7 +442,11 @@ def _gn_gain(A, g):
 
 def _fit_candidate(problem: Problem, base: np.ndarray, entries: tuple[CatalogEntry, ...],
                    x0: np.ndarray, onset_s: float | None, starts: np.ndarray | None = None,
-                   max_nfev: int = 8) -> Candidate:
+                   max_nfev: int = 8, resid=None) -> Candidate:
+    """Least-squares fit of ``entries``' parameters from ``x0`` (Jacobian by batched forward
+    differences). ``resid(rows, starts)`` flies the candidate rows (default: the problem's
+    residuals; :func:`_fit_many` passes one that batches several fits together)."""
+    resid = problem.residuals if resid is None else resid
     params = [p for e in entries for p in e.params]
     lo = np.array([p.fit_lo for p in params])
     hi = np.array([p.fit_hi for p in params])
@@ -408,7 +474,7 @@ def _fit_candidate(problem: Problem, base: np.ndarray, entries: tuple[CatalogEnt
             xi = x.copy()
             xi[i] += h[i]
             rows.append(theta_of(xi))
-        r = problem.residuals(np.array(rows), starts)
+        r = resid(np.array(rows), starts)
         f0 = r[0].ravel()
         J = np.stack([(r[1 + i].ravel() - f0) / h[i] for i in range(x.size)], axis=1)
         cache.clear()
@@ -424,6 +490,83 @@ def _fit_candidate(problem: Problem, base: np.ndarray, entries: tuple[CatalogEnt
                      sigma=_cramer_rao(J, f0, problem, starts))
 
 
+class _Lockstep:
+    """Residuals for fits run side by side: each round, the candidate rows every running fit
+    asks for are flown as one batch.
+
+    A simulation call costs nearly the same for a few rows as for a dozen (its time goes to
+    the per-step work of the integrator, not to the aircraft count), so fitting several
+    candidates in lockstep costs about as much as fitting one. Every row is simulated on its
+    own (model.simulate_windows), so each fit sees exactly the residuals it would alone.
+    """
+
+    def __init__(self, problem: Problem, n: int) -> None:
+        self.problem = problem
+        self.cv = threading.Condition()
+        self.active = set(range(n))
+        self.pending: dict[int, np.ndarray] = {}
+        self.out: dict[int, object] = {}
+
+    def call(self, slot: int, rows: np.ndarray, starts=None) -> np.ndarray:
+        with self.cv:
+            self.pending[slot] = rows
+            self._run_if_all_waiting()
+            self.cv.wait_for(lambda: slot in self.out)
+            r = self.out.pop(slot)
+        if isinstance(r, BaseException):
+            raise r
+        return r
+
+    def leave(self, slot: int) -> None:
+        with self.cv:
+            self.active.discard(slot)
+            self._run_if_all_waiting()
+
+    def _run_if_all_waiting(self) -> None:
+        if not self.pending or not set(self.pending) >= self.active:
+            return
+        slots = sorted(self.pending)
+        try:
+            r = self.problem.residuals(np.concatenate([self.pending[k] for k in slots]))
+        except BaseException as exc:  # handed to every waiting fit, which raises it
+            r = exc
+        i = 0
+        for k in slots:
+            m = len(self.pending[k])
+            self.out[k] = r if isinstance(r, BaseException) else r[i : i + m]
+            i += m
+        self.pending.clear()
+        self.cv.notify_all()
+
+
+def _fit_many(problem: Problem, jobs: list[tuple], max_nfev: int = 8) -> list[Candidate]:
+    """:func:`_fit_candidate` of every ``(base, entries, x0, onset_s)`` in ``jobs``, in lockstep
+    (:class:`_Lockstep`); the results are those of fitting each alone."""
+    if len(jobs) <= 1:
+        return [_fit_candidate(problem, *job, max_nfev=max_nfev) for job in jobs]
+    batch = _Lockstep(problem, len(jobs))
+    results: list[Candidate | None] = [None] * len(jobs)
+    errors: list[BaseException] = []
+
+    def work(i: int) -> None:
+        try:
+            results[i] = _fit_candidate(problem, *jobs[i], max_nfev=max_nfev,
+                                        resid=lambda rows, starts, i=i: batch.call(i, rows, starts))
+        except BaseException as exc:
+            errors.append(exc)
+        finally:
+            batch.leave(i)
+
+    threads = [threading.Thread(target=work, args=(i,), daemon=True) for i in range(len(jobs))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    if errors:
+        raise errors[0]
+    return results  # type: ignore[return-value]
+
+
 def _cramer_rao(J, f0, problem, starts=None) -> np.ndarray:
     n = f0.size
     p = J.shape[1]
@@ -437,20 +580,67 @@ def _cramer_rao(J, f0, problem, starts=None) -> np.ndarray:
     return np.sqrt(np.maximum(np.diag(cov), 0.0))
 
 
-def _refine_onset(problem: Problem, base: np.ndarray, cand: Candidate, t_guess: float) -> Candidate:
-    """Onset: coarse grid on the window starts, then 0.1 s around the best, then a refit."""
+def _onset_costs(problem: Problem, th: np.ndarray, onsets: np.ndarray, cw: np.ndarray | None = None
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Cost of ``cand`` started at each of ``onsets`` [s], flying only the windows it changes.
+
+    Every window is simulated on its own from its recorded initial state, so the cost of a
+    model is the sum of per-window costs. With an onset ``t``, a window that ends before
+    ``t`` flies the model without the effect, and one whose actuator warm-up starts after
+    ``t`` flies it as if the effect were there from the start; only the windows around
+    ``t`` differ. Those two whole-flight rows are flown once and only the few windows near
+    the onsets once per onset.
+
+    Parameters
+    ----------
+    th : the model's parameter vector (its onset column is replaced).
+    onsets : ``(G,)`` onset times [s].
+    cw : the ``per_window`` costs of an earlier call with the same ``th``, or None.
+
+    Returns
+    -------
+    costs : ``(G,)`` total cost at each onset (equal to flying every window).
+    per_window : ``(2, W)`` per-window costs without the effect and with it from the start.
+    """
+    i_on = param_index("onset")
+    if cw is None:
+        never, always = th.copy(), th.copy()
+        never[i_on], always[i_on] = 1e12, -np.inf
+        cw = np.sum(problem.residuals(np.array([never, always])) ** 2, axis=(2, 3))  # (2, W)
+    t_w, ws, dt = problem.window_times, problem.window_s, problem.flight.arrays.dt
+    h = dt / problem.substeps
+    tau = max(th[param_index(f"tau_{c}")] for c in "eart")
+    delay = max(th[param_index(f"delay_{c}")] for c in "eart")
+    pre = warmup_steps(max(tau, 0.0), max(delay, 0.0), h) * h
+    lo, hi = float(np.min(onsets)), float(np.max(onsets))
+    near = (t_w - pre - 2 * dt < hi) & (t_w + ws + 2 * dt > lo)
+    before = ~near & (t_w + ws <= lo)  # the window ends before the effect starts
+    after = ~near & ~before  # the effect starts before the window's warm-up
+    costs = np.full(onsets.size, float(cw[0, before].sum() + cw[1, after].sum()))
+    if np.any(near):
+        rows = []
+        for tg in onsets:
+            r = th.copy()
+            r[i_on] = tg
+            rows.append(r)
+        costs += _cost(problem.residuals(np.array(rows), problem.starts[near]))
+    return costs, cw
+
+
+def _onset_estimate(problem: Problem, base: np.ndarray, cand: Candidate) -> tuple[float, float]:
+    """Onset [s] and its uncertainty [s]: the change point on the window starts, then a 0.1 s
+    grid around the best."""
     w = problem.window_s
-    coarse = problem.window_times[1:-2]  # at least three windows after the onset
-    rows = [Candidate(cand.entries, cand.values, float(tg), 0.0).apply(base) for tg in coarse]
-    costs = _cost(problem.residuals(np.array(rows)))
-    t_guess = float(coarse[int(np.argmin(costs))])
+    W = problem.starts.size
+    # the change point over window starts (at least three windows after the onset): the
+    # windows before it without the effect, those from it on with it
+    th = cand.apply(base)
+    _, cw = _onset_costs(problem, th, np.array([problem.flight.time_s[-1] + 10.0 * w]))
+    split = np.concatenate([[0.0], np.cumsum(cw[0])])[1 : W - 2] + np.cumsum(cw[1][::-1])[::-1][1 : W - 2]
+    t_guess = float(problem.window_times[1 + int(np.argmin(split))])
     grid = np.arange(t_guess - w, t_guess + w + 1e-9, 0.1)
     grid = grid[(grid > problem.flight.time_s[0]) & (grid < problem.flight.time_s[-1])]
-    rows = []
-    for tg in grid:
-        c = Candidate(cand.entries, cand.values, float(tg), 0.0)
-        rows.append(c.apply(base))
-    costs = _cost(problem.residuals(np.array(rows)))
+    costs, _ = _onset_costs(problem, th, grid, cw)
     i = int(np.argmin(costs))
     # The onset's profile cost is flat where the data cannot see the effect (an actuator
     # effect is invisible while its surface does not move): every onset in the interval
@@ -466,8 +656,14 @@ def _refine_onset(problem: Problem, base: np.ndarray, cand: Candidate, t_guess: 
         j1 += 1
     t_best = float(0.5 * (grid[j0] + grid[j1]))
     spread = float((grid[j1] - grid[j0]) / 4.0) if j1 > j0 else 0.05
+    return t_best, max(spread, 0.05)
+
+
+def _refine_onset(problem: Problem, base: np.ndarray, cand: Candidate, t_guess: float) -> Candidate:
+    """:func:`_onset_estimate`, then the effect refitted at that onset."""
+    t_best, sigma = _onset_estimate(problem, base, cand)
     refit = _fit_candidate(problem, base, cand.entries, cand.values, t_best)
-    refit.onset_sigma_s = max(spread, 0.05)
+    refit.onset_sigma_s = sigma
     return refit
 
 
@@ -620,26 +816,8 @@ def explain(problem: Problem, max_effects: int = 2, top_k: int = 3, progress=Non
         tau = max(_effective_tau(r_base), 1.0)
         n_eff = n / tau
         screening_summary = [(round(g, 1), e.key, s) for g, e, s, _ in ranked[:8]]
-        fitted: list[tuple[Decision, Candidate]] = []
-        for rank, (gain, entry, s_idx, delta) in enumerate(ranked[:top_k]):
-            # a screened reduction far below the selection threshold will not pass it after a fit
-            if gain <= 0 or (rank > 0 and gain < 0.25 * MIN_REL * cost_now):
-                continue
-            x0 = np.array([base_theta[param_index(c)] for c in entry.columns()]) + delta
-            _progress(progress, f"fitting {entry.key}")
-            onset = None if s_idx is None else float(problem.window_times[s_idx])
-            cand = _fit_candidate(problem, base_theta, (entry,), x0, onset)
-            if onset is not None:
-                x0s = np.array([base_theta[param_index(c)] for c in entry.columns()]) + next(
-                    d for g, e, s, d in ranked_start if e.key == entry.key)
-                from_start = _fit_candidate(problem, base_theta, (entry,), x0s, None)
-                cand = _refine_onset(problem, base_theta, cand, onset)
-                # the onset is a parameter too: keep it only if it pays for itself
-                early = cand.onset_s is None or cand.onset_s < problem.window_times[0] + 2 * problem.window_s
-                if early or (from_start.cost - cand.cost) / max(cand.cost, 1e-12) < 0.03:
-                    cand = from_start
-            dec = _decide(problem, cand, cost_now, noise_cost, n_eff)
-            fitted.append((dec, cand))
+        fitted = _fit_ranked(problem, base_theta, ranked[:top_k], ranked_start, cost_now, progress)
+        fitted = [(_decide(problem, cand, cost_now, noise_cost, n_eff), cand) for cand in fitted]
         if not fitted:
             break
         fitted.sort(key=lambda dc: dc[1].cost)
@@ -647,11 +825,13 @@ def explain(problem: Problem, max_effects: int = 2, top_k: int = 3, progress=Non
         if not good:
             rejected_best = fitted[0][0]
             break
-        good = [dc for dc in good if _cross_validates(problem, base_theta, dc[1], dc[0])]
-        if not good:
+        # the lowest-cost candidate that predicts the windows it was not fitted on (the
+        # others, if any, are not looked at: only the first that passes enters)
+        chosen = next((dc for dc in good if _cross_validates(problem, base_theta, dc[1], dc[0])), None)
+        if chosen is None:
             rejected_best = fitted[0][0]
             break
-        dec, cand = good[0]
+        dec, cand = chosen
         form = _lag_or_delay(problem, base_theta, cand)
         if form is not cand:
             dec2 = _decide(problem, form, cost_now, noise_cost, n_eff)
@@ -695,6 +875,64 @@ def explain(problem: Problem, max_effects: int = 2, top_k: int = 3, progress=Non
     return Explanation(base=base_theta, decisions=decisions, baseline_cost=cost0, final_cost=cost_now,
                        noise_cost=noise_cost, tau=tau0, n_samples=n, screening=screening_summary,
                        evals=problem.evals)
+
+
+def _fit_ranked(problem: Problem, base: np.ndarray, ranked: list, ranked_start: list, cost_now: float,
+                progress=None) -> list[Candidate]:
+    """Fit the best-ranked screened candidates (in lockstep, :func:`_fit_many`).
+
+    A candidate whose screening found an onset is fitted both from that onset and from the
+    start; its onset is then refined (:func:`_onset_estimate`) and the effect refitted there;
+    the onset is kept only if it pays for itself. A screened reduction far below the
+    selection threshold will not pass it after a fit, and one far below the first-ranked
+    candidate's fitted reduction will not be selected (the lowest fitted cost is): those are
+    not fitted. "Far" is :data:`_SCREEN_TOLERANCE` (the one-parameter effects' gains include
+    costs evaluated on a grid over their plausible range, not only linearised ones).
+    """
+    todo = []
+    for rank, (gain, entry, s_idx, delta) in enumerate(ranked):
+        if gain <= 0 or (rank > 0 and gain < _SCREEN_TOLERANCE * MIN_REL * cost_now):
+            continue
+        x0 = np.array([base[param_index(c)] for c in entry.columns()]) + delta
+        onset = None if s_idx is None else float(problem.window_times[s_idx])
+        x0s = None
+        if onset is not None:
+            x0s = np.array([base[param_index(c)] for c in entry.columns()]) + next(
+                d for g, e, s, d in ranked_start if e.key == entry.key)
+        todo.append((gain, entry, x0, onset, x0s))
+
+    def fit(items):
+        jobs = []
+        for _g, entry, x0, onset, x0s in items:
+            jobs.append((base, (entry,), x0, onset))
+            if onset is not None:
+                jobs.append((base, (entry,), x0s, None))
+        if items:
+            _progress(progress, "fitting " + ", ".join(it[1].key for it in items))
+        done = iter(_fit_many(problem, jobs))
+        return [(next(done), next(done) if it[3] is not None else None) for it in items]
+
+    first = fit(todo[:1])
+    best_drop = max([cost_now - c.cost for pair in first for c in pair if c is not None], default=0.0)
+    rest = [it for it in todo[1:] if it[0] >= _SCREEN_TOLERANCE * best_drop]
+    pairs = first + fit(rest)
+    # onsets: estimated one by one, refitted in lockstep
+    late = [i for i, (_c, fs) in enumerate(pairs) if fs is not None]
+    estimates = [_onset_estimate(problem, base, pairs[i][0]) for i in late]
+    refits = _fit_many(problem, [(base, pairs[i][0].entries, pairs[i][0].values, t)
+                                 for i, (t, _s) in zip(late, estimates, strict=True)])
+    out = []
+    for i, (cand, from_start) in enumerate(pairs):
+        if from_start is not None:
+            k = late.index(i)
+            cand = refits[k]
+            cand.onset_sigma_s = estimates[k][1]
+            # the onset is a parameter too: keep it only if it pays for itself
+            early = cand.onset_s is None or cand.onset_s < problem.window_times[0] + 2 * problem.window_s
+            if early or (from_start.cost - cand.cost) / max(cand.cost, 1e-12) < 0.03:
+                cand = from_start
+        out.append(cand)
+    return out
 
 
 def _cross_validates(problem: Problem, base: np.ndarray, cand: Candidate, dec: Decision) -> bool:

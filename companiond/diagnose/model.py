@@ -172,6 +172,11 @@ _EFFECT_COLUMNS = (
     ("thrust_scale", None, "gain", "thrust_gain", 1.0, 0.0),
     ("airspeed_sensor_scale", None, "gain", "pitot_gain", 1.0, 1e-6),
 )
+#: Columns the actuator chain reads (lag, delay, effectiveness, offset, and the onset).
+_ACTUATOR_COLUMNS = [_IDX[c] for _, _, _, c, _, _ in _EFFECT_COLUMNS[:15]] + [_IDX["onset"]]
+_TAU_COLUMNS = [_IDX[f"tau_{c}"] for c in _CH]
+_DELAY_COLUMNS = [_IDX[f"delay_{c}"] for c in _CH]
+_ACTUATOR_EFFECTS = ("actuator_lag", "actuator_delay", "control_effectiveness", "control_offset")
 _STATIC = (("C_m_alpha", "dC_m_alpha"), ("C_ell_beta", "dC_ell_beta"), ("C_n_beta", "dC_n_beta"))
 
 
@@ -214,6 +219,18 @@ def _with_static_increments(airframe_b: Airframe, P: np.ndarray, active) -> Airf
     if not changes:
         return airframe_b
     return dataclasses.replace(airframe_b, aero=dataclasses.replace(airframe_b.aero, **changes))
+
+
+def warmup_steps(tau_max: float, delay_max: float, h: float) -> int:
+    """Steps the actuator chain runs before a window so its lag and delay hold the history.
+
+    The chain starts settled on the command ``delay + 8 tau`` before the window (capped at
+    3 s for the lag): the lag's memory of that start is then ``e^-8 = 3e-4`` of the command
+    change, so a candidate's deflections do not depend on what else shares its batch.
+    """
+    if tau_max <= 0.0 and delay_max <= 0.0:
+        return 0
+    return math.ceil((delay_max + min(8.0 * tau_max, 3.0)) / h - 1e-9) + 1
 
 
 def _specific_force(force_b, x, airframe_b: Airframe):
@@ -302,12 +319,19 @@ def simulate_windows(
     # piecewise-linear running integral). The chain starts a warm-up before the window so
     # that its delay and lag hold the recorded command history at the window's start.
     effects = effects_of_params(P, airframe)
-    tau_max = max([float(np.max(e.params["tau_s"])) for e in effects if e.name == "actuator_lag"],
-                  default=0.0)
-    delay_max = max([float(np.max(e.params["delay_s"])) for e in effects
-                     if e.name == "actuator_delay"], default=0.0)
-    n_pre = math.ceil((delay_max + min(4.0 * tau_max, 3.0)) / h - 1e-9) + 1 \
-        if tau_max > 0.0 or delay_max > 0.0 else 0
+    # The chain only reads the actuator columns (and the onset): candidates that share them
+    # share their deflections, which are computed once per distinct set (a screening batch
+    # has a few distinct actuators among hundreds of candidates). Each set's chain runs its
+    # own warm-up (warmup_steps), so a candidate's deflections depend on its parameters
+    # only, not on what else shares the batch.
+    act_rows, act_first, act_inv = np.unique(params[:, _ACTUATOR_COLUMNS], axis=0, return_index=True,
+                                             return_inverse=True)
+    act_inv = np.asarray(act_inv).reshape(-1)
+    U = act_rows.shape[0]
+    pre_u = np.array([warmup_steps(max(float(np.max(params[i, _TAU_COLUMNS])), 0.0),
+                                   max(float(np.max(params[i, _DELAY_COLUMNS])), 0.0), h)
+                      for i in act_first])
+    n_pre = int(pre_u.max())
     n_sub = n_steps * substeps + 1
     t_cmd = t_win[:, :1] + h * np.arange(-n_pre, n_sub)[None, :]  # (W, n_pre + n_sub)
     cmd_w = np.empty((W, n_pre + n_sub, 4))
@@ -322,10 +346,22 @@ def simulate_windows(
     if flight.input_hold:  # before the first sample the command is the first command
         first = t_cmd < t[0]
         cmd_w[first] = flight.delta_cmd[0]
-    cmd_seq = np.broadcast_to(cmd_w[None], (C, W, n_pre + n_sub, 4)).reshape(N, n_pre + n_sub, 4)
-    t0_chain = t_all[:, 0] - n_pre * h
-    delta_true = actuator_response(np.swapaxes(cmd_seq, 0, 1), effects, h, t0_chain)[n_pre:]
-    delta_true = np.array(delta_true, float)  # (n_sub, N, 4)
+    d_u = np.empty((n_sub, U, W, 4))
+    for n_pre_g in np.unique(pre_u):
+        g = np.flatnonzero(pre_u == n_pre_g)
+        cmd_g = cmd_w[:, n_pre - n_pre_g :]  # (W, n_pre_g + n_sub, 4)
+        act_effects = [e for e in effects_of_params(np.repeat(params[act_first[g]], W, axis=0), airframe)
+                       if e.name in _ACTUATOR_EFFECTS]
+        if not act_effects:  # an ideal actuator: the deflection is the command
+            d_u[:, g] = np.swapaxes(cmd_g[:, n_pre_g:], 0, 1)[:, None]
+            continue
+        G = g.size
+        cmd_seq = np.broadcast_to(cmd_g[None], (G, *cmd_g.shape)).reshape(G * W, *cmd_g.shape[1:])
+        t0_chain = np.tile(t_win[:, 0], G) - n_pre_g * h
+        resp = actuator_response(np.swapaxes(cmd_seq, 0, 1), act_effects, h, t0_chain)[n_pre_g:]
+        d_u[:, g] = np.asarray(resp, float).reshape(n_sub, G, W, 4)
+    delta_true = d_u[:, act_inv].reshape(n_sub, N, 4)
+    delta_true = np.ascontiguousarray(delta_true, float)  # (n_sub, N, 4)
     delta_true[..., 3] = np.clip(delta_true[..., 3], 0.0, 1.0)
 
     onset = P[:, _IDX["onset"]]
