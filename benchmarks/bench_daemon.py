@@ -431,15 +431,15 @@ async def _measure(rate_hz: float, seconds: float, data_dir: Path, profile: bool
         profiler = None
         if profile:
             import companiond.daemon as daemon_mod
-            import companiond.estimation.estimator as estimator_mod
             import companiond.onboard as onboard_mod
+            import hal.links as links_mod
 
             profiler = Profiler(daemon, [
-                (daemon_mod, ("estimate", "guidance_step", "apply_envelope",
-                              "stand_down_reason", "nav_from_estimate", "ned_from_geodetic")),
+                (daemon_mod, ("cycle_estimate", "guidance_step", "apply_envelope",
+                              "stand_down_reason", "nav_from_cycle_estimate")),
                 (onboard_mod, ("manage", "follow", "controller_step", "cross_track_error",
-                               "ned_from_geodetic")),
-                (estimator_mod, ("geodetic_from_ned", "euler_from_quaternion"))])
+                               "_geodetic_altitude")),
+                (links_mod, ("pack_attitude_target",))])
         cycle_cpu: list[float] = []
         plain_cycle = daemon.cycle
 

@@ -20,6 +20,11 @@ The tasks, each named, all owned by one :class:`asyncio.TaskGroup`::
 Latency (issue 7: p99 under 2 ms from the ATTITUDE sample's arrival to the setpoint's
 ``sendto``): the cycle is not a separate task woken by the sample, since that hop costs an
 event-loop round and whatever else is ready in it (measured p99 1-1.5 ms at 25 Hz).
+What lies between the two is kept small enough that a 3-5 times slower cold-cache cycle on
+a busy board still fits: the cycle reads the dozen numbers it needs of the estimate with
+scalar math on the EKF's state vector (:func:`companiond.onboard.cycle_estimate`, no
+geodetic round trip), the link packs the setpoint without a pymavlink message object,
+and the tlog records of both packets are written in the event loop's next round.
 Python's collector is the other tail: a full collection of the ~80 000 objects numpy,
 scipy, pymavlink and zenoh leave behind takes 60-120 ms on this machine. With
 ``manage_gc`` (``companiond run``), :class:`SlackCollector` collects once at start-up,
@@ -76,10 +81,21 @@ from companiond.guidance.mission import (
     mission_from_dict,
     validate_mission,
 )
+from companiond.guidance.nav import NavState
 from companiond.model.airframe import load_airframe
-from companiond.model.frames import geodetic_from_ned, ned_from_geodetic
+from companiond.model.frames import ned_from_geodetic
 from companiond.notify import Notifier, watchdog_interval_s
-from companiond.onboard import GuidanceOutput, StackState, guidance_step, nav_from_estimate
+from companiond.onboard import (
+    CycleEstimate,
+    GuidanceOutput,
+    NavFrame,
+    StackState,
+    cycle_estimate,
+    frame_change,
+    guidance_step,
+    nav_frame,
+    nav_from_cycle_estimate,
+)
 from companiond.safety import (
     Engagement,
     EngagementEvent,
@@ -301,27 +317,6 @@ def default_mission(home: Home, start_ned=(0.0, 0.0), course_rad: float = 0.0,
     }, source="<default mission>")
 
 
-def frame_change(ref: tuple[float, float, float], home: Home) -> tuple[np.ndarray, np.ndarray]:
-    """The map ``p_home = A @ p_ref + b`` [m] between the NED frames about two points.
-
-    Both frames are affine maps of ECEF, so the map between them is affine and exact (no
-    flat-earth approximation); it is read off :func:`ned_from_geodetic` of
-    :func:`geodetic_from_ned` at four points (those conversions' own accuracy, well under
-    a millimetre), once per pair of origins. The control cycle then moves the EKF's
-    position into the mission's frame with a 3 x 3 product instead of a geodetic round trip.
-
-    Parameters
-    ----------
-    ref : (lat [deg], lon [deg], alt [m]) of the origin of ``p_ref`` (the EKF's).
-    home : the origin of ``p_home``.
-    """
-    step = 1000.0  # [m]: conditioning of the differences
-    basis = np.array([[0.0, 0.0, 0.0], [step, 0.0, 0.0], [0.0, step, 0.0], [0.0, 0.0, step]])
-    lat, lon, alt = geodetic_from_ned(basis, *ref)
-    q = ned_from_geodetic(lat, lon, alt, home.lat_deg, home.lon_deg, home.alt_amsl_m)
-    return ((q[1:] - q[0]) / step).T.copy(), q[0].copy()
-
-
 _GAINS_CHILD = """\
 import dataclasses, json, sys
 from companiond.control.gains import gains_from_airframe
@@ -464,6 +459,7 @@ class Daemon:
         self._cycle_done = asyncio.Event()
         self._record: dict[str, Any] | None = None  # the last cycle's, for on_cycle
         self._frame_change: tuple[tuple, np.ndarray, np.ndarray] | None = None  # key, A, b
+        self._frames: dict[tuple, NavFrame] = {}  # (EKF origin, home) -> its NavFrame
         self._last_cycle_vehicle_s: float | None = None
         self._last_watchdog_s = -math.inf
         self._watchdog_period_s = watchdog_interval_s()
@@ -481,11 +477,13 @@ class Daemon:
         return self.latency
 
     def _about_home(self, est, state: EstimatorState | None = None) -> np.ndarray | None:
-        """The estimate's position about the vehicle's home [m, NED], or None.
+        """A :class:`~companiond.estimation.NavEstimate`'s position about the vehicle's
+        home [m, NED], or None.
 
         ``state``: the estimator state ``est`` was made of; its NED position then goes
-        through :func:`frame_change` (cached per EKF origin and home) rather than through
-        ``est``'s latitude and longitude (the same point, ~30 times cheaper)."""
+        through :func:`~companiond.onboard.frame_change` (cached per EKF origin and home)
+        rather than through ``est``'s latitude and longitude (the same point, ~30 times
+        cheaper). The control cycle itself uses :meth:`_frame` on scalars."""
         home = self.vehicle.home
         if home is None or not math.isfinite(est.lat_deg):
             return None
@@ -498,25 +496,51 @@ class Daemon:
         return ned_from_geodetic(est.lat_deg, est.lon_deg, est.alt_m, home.lat_deg,
                                  home.lon_deg, home.alt_amsl_m)
 
-    def status(self, now_s: float, est=None, p_home: np.ndarray | None = None) -> VehicleStatus:
-        """The gates' view of the vehicle and of our estimate (``est``, or the current), now.
+    def _frame(self, home: Home) -> NavFrame:
+        """The :class:`~companiond.onboard.NavFrame` of the EKF's origin and ``home``, made
+        once per pair (the origin changes only when the EKF (re)initialises). Only for an
+        initialised estimator (a NaN origin is never equal to itself)."""
+        state = self.estimator
+        key = (state.ref_lat_deg, state.ref_lon_deg, state.ref_alt_m, home)
+        frame = self._frames.get(key)
+        if frame is None:
+            if len(self._frames) >= 4:  # a few re-initialisations: forget the old origins
+                self._frames.clear()
+            frame = self._frames[key] = nav_frame(key[:3], home)
+        return frame
 
-        ``p_home``: :meth:`_about_home` of ``est`` when the caller has it (one conversion a
-        cycle, shared with guidance)."""
+    def _about_vehicle_home(self, view: CycleEstimate) -> tuple[float, float, float] | None:
+        """``view``'s position about the vehicle's home [m, NED], or None (no home yet, or
+        no usable position)."""
+        home = self.vehicle.home
+        if home is None or not math.isfinite(sum(view.p_ned)):
+            return None
+        return self._frame(home).about_home(view.p_ned)
+
+    def status(self, now_s: float, est=None, p_home: np.ndarray | None = None) -> VehicleStatus:
+        """The gates' view of the vehicle and of an estimate (a
+        :class:`~companiond.estimation.NavEstimate`, or the current one), now.
+
+        ``p_home``: :meth:`_about_home` of ``est`` when the caller has it."""
         est = estimate(self.estimator) if est is None else est
+        return self._status(now_s, est, self._about_home(est) if p_home is None else p_home)
+
+    def _status(self, now_s: float, est, p_home) -> VehicleStatus:
+        """:meth:`status` of ``est`` (a ``NavEstimate`` or a
+        :class:`~companiond.onboard.CycleEstimate`: the fields both have) whose position
+        about the vehicle's home is ``p_home`` [m, NED] (None: unknown)."""
         hb_age = math.inf if self.vehicle.heartbeat_rx_s is None else now_s - self.vehicle.heartbeat_rx_s
         height = math.nan
         distance = math.nan
-        p = self._about_home(est) if p_home is None else p_home
-        if p is not None:
+        if p_home is not None:
             # height as ArduPilot means it (and as nav_from_estimate flies it): alt - home alt
             height = est.alt_m - self.vehicle.home.alt_amsl_m
-            distance = math.hypot(p[0], p[1])
-        health = est.health.value
+            distance = math.hypot(p_home[0], p_home[1])
         return VehicleStatus(
             heartbeat_age_s=hb_age, armed=self.vehicle.armed, mode=self.vehicle.mode,
-            ekf_health=health, ekf_reason=est.reason, airspeed_m_s=float(est.airspeed_m_s),
-            height_above_home_m=height, distance_from_home_m=distance,
+            ekf_health=est.health.value, ekf_reason=est.reason,
+            airspeed_m_s=float(est.airspeed_m_s), height_above_home_m=height,
+            distance_from_home_m=distance,
         )
 
     def _transition(self, event: EngagementEvent, reason: str, kind: str = "transition") -> None:
@@ -552,13 +576,13 @@ class Daemon:
 
     def engage(self, reason: str) -> str | None:
         """Engage if allowed now; the refusal reason otherwise."""
-        return self._engage(reason, estimate(self.estimator))
+        return self._engage(reason, cycle_estimate(self.estimator))
 
-    def _engage(self, reason: str, est) -> str | None:
+    def _engage(self, reason: str, est: CycleEstimate) -> str | None:
         """:meth:`engage` on this cycle's estimate ``est`` (computed once per cycle)."""
         if self.engagement is Engagement.ENGAGED:
             return None
-        refusal = engage_refusal(self.status(self.clock(), est),
+        refusal = engage_refusal(self._status(self.clock(), est, self._about_vehicle_home(est)),
                                  self.config.vehicle.heartbeat_timeout_s)
         if refusal is None and self.engagement is Engagement.DISCONNECTED:
             refusal = "link is down"
@@ -576,7 +600,7 @@ class Daemon:
         self._transition(EngagementEvent.ENGAGE, reason)
         return None
 
-    def _ensure_plan(self, est) -> str | None:
+    def _ensure_plan(self, est: CycleEstimate) -> str | None:
         if self.plan is not None:
             return None
         if self.vehicle.home is None:
@@ -587,7 +611,7 @@ class Daemon:
                     self.mission = load_mission(self.config.control.mission_file)
                 else:
                     home = self.vehicle.home
-                    nav = nav_from_estimate(est, home)
+                    nav = self._nav_about(est, home)
                     if nav is None:
                         return "no usable estimate to lay the default mission out from"
                     self.mission = default_mission(home, nav.p_ned[:2], nav.course)
@@ -597,15 +621,20 @@ class Daemon:
             return f"mission rejected: {exc}"
         return None
 
-    def _nav(self, est=None, p_home: np.ndarray | None = None):
-        """Guidance's view of ``est`` (or the current estimate) in the mission's frame;
-        ``p_home`` (about the vehicle's home) is reused when the mission's home is it."""
+    def _nav(self, est: CycleEstimate | None = None) -> NavState | None:
+        """Guidance's view of ``est`` (or of the current estimate) in the mission's frame,
+        with the pitot's airspeed; None without a plan or a usable estimate."""
         if self.plan is None:
             return None
-        home = self.plan.mission.home
-        return nav_from_estimate(estimate(self.estimator) if est is None else est, home,
-                                 self._measured_airspeed(),
-                                 p_home if home == self.vehicle.home else None)
+        est = cycle_estimate(self.estimator) if est is None else est
+        return self._nav_about(est, self.plan.mission.home, self._measured_airspeed())
+
+    def _nav_about(self, est: CycleEstimate, home: Home,
+                   measured_airspeed_m_s: float | None = None) -> NavState | None:
+        """:func:`~companiond.onboard.nav_from_cycle_estimate` of ``est`` about ``home``."""
+        if not math.isfinite(sum(est.p_ned)):
+            return None
+        return nav_from_cycle_estimate(est, self._frame(home), measured_airspeed_m_s)
 
     def _measured_airspeed(self) -> float | None:
         """The pitot's reading for the outer loops, unless the EKF has found the pitot dead."""
@@ -674,10 +703,10 @@ class Daemon:
         """Gates, guidance, envelope: the setpoint to send this cycle, or None."""
         self.cycles += 1
         timeout = self.config.vehicle.heartbeat_timeout_s
-        state = self.estimator
-        est = estimate(state)  # once per cycle: the gates and guidance see the same
-        p_home = self._about_home(est, state)  # and one frame change for both
-        status = self.status(now_s, est, p_home)
+        # Once per cycle, the gates and guidance see the same estimate: the dozen numbers
+        # of it they read, in scalar math (onboard's "fast path"; estimate() is for the bus).
+        est = cycle_estimate(self.estimator)
+        status = self._status(now_s, est, self._about_vehicle_home(est))
         if self.engagement is not Engagement.DISCONNECTED and status.heartbeat_age_s > timeout:
             self._transition(EngagementEvent.LINK_LOST,
                              f"no vehicle heartbeat for {status.heartbeat_age_s:.1f} s", kind="link")
@@ -692,7 +721,7 @@ class Daemon:
         if self.engagement is not Engagement.ENGAGED:
             return None
         reason = stand_down_reason(status, self.config.limits, timeout)
-        nav = self._nav(est, p_home)
+        nav = self._nav(est)
         if reason is None and nav is None:
             reason = "estimate not usable"
         if reason is not None:
@@ -715,7 +744,7 @@ class Daemon:
             return None
         self.last_output = output
         self.last_setpoint = result.setpoint
-        self.last_wind_ne = (float(nav.wind_ned[0]), float(nav.wind_ned[1]))
+        self.last_wind_ne = est.wind_ne
         if self.on_cycle is not None:  # handed over after the setpoint left (_control)
             self._record = {"time_s": nav.time_s, "p_ned": nav.p_ned, "output": output,
                             "setpoint": result.setpoint,

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import math
 import re
+import struct
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -79,6 +80,14 @@ __all__ = [
 ]
 
 mavlink_map = mavlink.mavlink_map
+
+# The setpoint's fast packing (MavlinkCodec.encode_set_attitude_target): pymavlink's own
+# wire format, CRC extra and header layout (magic, len, incompat, compat, seq, sys, comp, id).
+_SET_ATTITUDE_TARGET = mavlink.MAVLink_set_attitude_target_message
+_SET_ATTITUDE_TARGET_PAYLOAD = _SET_ATTITUDE_TARGET.unpacker.pack
+_SET_ATTITUDE_TARGET_CRC = bytes((_SET_ATTITUDE_TARGET.crc_extra,))
+_HEADER_V2 = struct.Struct("<BBBBBBBHB").pack
+_CRC16 = struct.Struct("<H").pack
 
 #: MAV_COMP_ID_ONBOARD_COMPUTER: the companion's component id.
 COMPANION_COMPONENT_ID = 191
@@ -510,10 +519,42 @@ class MavlinkCodec:
     def encode(self, msg, force_mavlink1: bool = False) -> bytes:
         """Pack one message with our ids, the next sequence number and (if keyed) a signature."""
         buf = msg.pack(self.mav, force_mavlink1=force_mavlink1)
-        self.mav.seq = (self.mav.seq + 1) % 256
-        self.mav.total_packets_sent += 1
-        self.mav.total_bytes_sent += len(buf)
-        return bytes(buf)
+        return self._sent(bytes(buf))
+
+    def _sent(self, buf: bytes) -> bytes:
+        mav = self.mav
+        mav.seq = (mav.seq + 1) % 256
+        mav.total_packets_sent += 1
+        mav.total_bytes_sent += len(buf)
+        return buf
+
+    def encode_set_attitude_target(self, time_boot_ms: int, target_system: int,
+                                   target_component: int, type_mask: int,
+                                   q: tuple[float, float, float, float],
+                                   body_rates: tuple[float, float, float], thrust: float) -> bytes:
+        """SET_ATTITUDE_TARGET packed straight from its fields: byte for byte what
+        :meth:`encode` of ``MAVLink_set_attitude_target_message`` gives (the control cycle
+        sends one every cycle; pymavlink's message object and generic packing cost more
+        than the rest of the send). Signed links go through pymavlink."""
+        if self.mav.signing.sign_outgoing:
+            return self.encode(_SET_ATTITUDE_TARGET(time_boot_ms, target_system, target_component,
+                                                    type_mask, list(q), *body_rates, thrust))
+        payload = _SET_ATTITUDE_TARGET_PAYLOAD(time_boot_ms, *q, *body_rates, thrust,
+                                               target_system, target_component, type_mask)
+        return self._sent(self._frame_v2(_SET_ATTITUDE_TARGET.id, _SET_ATTITUDE_TARGET_CRC,
+                                         payload))
+
+    def _frame_v2(self, msg_id: int, crc_extra: bytes, payload: bytes) -> bytes:
+        """An unsigned MAVLink 2 packet of a packed payload with our ids and the current
+        sequence number, as pymavlink's ``MAVLink_message._pack`` frames it: trailing zero
+        bytes stripped (one kept), header, CRC-16/MCRF4XX over header, payload and the
+        message's CRC extra."""
+        mav = self.mav
+        payload = payload.rstrip(b"\0") or b"\0"
+        head = _HEADER_V2(0xFD, len(payload), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent,
+                          msg_id & 0xFFFF, msg_id >> 16)
+        body = head + payload
+        return body + _CRC16(_mcrf4xx(crc_extra, _mcrf4xx(body[1:], 0xFFFF)))
 
     def statistics(self) -> CodecStatistics:
         n = self._n

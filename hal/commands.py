@@ -1,7 +1,10 @@
 """Setpoints and commands for ArduPlane GUIDED, encoded exactly as ArduPlane reads them.
 
 Pure encoders: a frozen dataclass in SI units in, a pymavlink message out (the link packs
-it with its ids, sequence number and signature). The precise word on what ArduPlane does
+it with its ids, sequence number and signature). The setpoint, sent every control cycle,
+also has :func:`pack_attitude_target`: the same packet's bytes straight from the codec,
+without pymavlink's message object (its construction and generic packing cost more than
+the rest of the send). The precise word on what ArduPlane does
 with each is ../shared/ARDUPLANE.md; the points that matter here:
 
 - SET_ATTITUDE_TARGET: Plane *inverts* ``type_mask``; with bit 7 set, bits 0/1/2 select
@@ -25,7 +28,6 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from companiond.model.frames import quaternion_from_euler
 from hal.samples import PlaneMode
 
 __all__ = [
@@ -37,6 +39,7 @@ __all__ = [
     "AttitudeTarget",
     "Command",
     "arm",
+    "attitude_quaternion",
     "attitude_target_from_setpoint",
     "change_altitude",
     "change_heading",
@@ -45,6 +48,7 @@ __all__ = [
     "do_change_speed",
     "encode_attitude_target",
     "encode_command",
+    "pack_attitude_target",
     "reposition",
     "set_message_interval",
     "set_mode",
@@ -86,8 +90,8 @@ class AttitudeTarget:
     body_rates_rad_s: tuple[float, float, float] | None = None
 
     def __post_init__(self) -> None:
-        for name in ("roll_rad", "pitch_rad", "thrust"):
-            v = getattr(self, name)
+        for name, v in (("roll_rad", self.roll_rad), ("pitch_rad", self.pitch_rad),
+                        ("thrust", self.thrust)):
             if v is not None and not math.isfinite(v):
                 raise ValueError(f"AttitudeTarget.{name} must be finite, got {v}")
         if self.thrust is not None and not 0.0 <= self.thrust <= 1.0:
@@ -110,16 +114,42 @@ def attitude_target_from_setpoint(setpoint) -> AttitudeTarget:
                           thrust=min(max(float(setpoint.thrust), 0.0), 1.0))
 
 
+def attitude_quaternion(roll_rad: float, pitch_rad: float) -> tuple[float, float, float, float]:
+    """Scalar-first quaternion of (roll, pitch, yaw 0) [rad]: B&M eq. B.1 with ``psi = 0``,
+    as :func:`companiond.model.frames.quaternion_from_euler` (in scalar ``math``: numpy
+    costs 20 us here and this runs every control cycle)."""
+    cph, sph = math.cos(roll_rad / 2), math.sin(roll_rad / 2)
+    cth, sth = math.cos(pitch_rad / 2), math.sin(pitch_rad / 2)
+    cps, sps = 1.0, 0.0  # psi = 0, kept in the formula: its zero terms fix the signs of zeros
+    return (cps * cth * cph + sps * sth * sph, cps * cth * sph - sps * sth * cph,
+            cps * sth * cph + sps * cth * sph, sps * cth * cph - cps * sth * sph)
+
+
+def _attitude_target_fields(sp: AttitudeTarget, time_boot_ms: int) -> tuple:
+    """``(time_boot_ms, type_mask, q, body rates, thrust)`` of SET_ATTITUDE_TARGET."""
+    rates = sp.body_rates_rad_s or (0.0, 0.0, 0.0)
+    return (int(time_boot_ms) & 0xFFFFFFFF, sp.type_mask,
+            attitude_quaternion(float(sp.roll_rad), float(sp.pitch_rad or 0.0)),
+            (float(rates[0]), float(rates[1]), float(rates[2])),
+            float(sp.thrust if sp.thrust is not None else 0.0))
+
+
 def encode_attitude_target(sp: AttitudeTarget, target_system: int, target_component: int = 1,
                            time_boot_ms: int = 0):
     """SET_ATTITUDE_TARGET for ``sp``: quaternion from (roll, pitch, yaw 0), Plane mask."""
-    q = quaternion_from_euler(sp.roll_rad, sp.pitch_rad or 0.0, 0.0)
-    rates = sp.body_rates_rad_s or (0.0, 0.0, 0.0)
+    ms, mask, q, rates, thrust = _attitude_target_fields(sp, time_boot_ms)
     return mavlink.MAVLink_set_attitude_target_message(
-        int(time_boot_ms) & 0xFFFFFFFF, target_system, target_component, sp.type_mask,
-        [float(x) for x in q], float(rates[0]), float(rates[1]), float(rates[2]),
-        float(sp.thrust if sp.thrust is not None else 0.0),
-    )
+        ms, target_system, target_component, mask, list(q), *rates, thrust)
+
+
+def pack_attitude_target(codec, sp: AttitudeTarget, target_system: int,
+                         target_component: int = 1, time_boot_ms: int = 0) -> bytes:
+    """The packet ``codec.encode(encode_attitude_target(sp, ...))`` gives, byte for byte
+    (the codec's next sequence number, signed if it signs), through
+    :meth:`hal.codec.MavlinkCodec.encode_set_attitude_target`: no pymavlink message."""
+    ms, mask, q, rates, thrust = _attitude_target_fields(sp, time_boot_ms)
+    return codec.encode_set_attitude_target(ms, target_system, target_component, mask, q,
+                                            rates, thrust)
 
 
 @dataclass(frozen=True, slots=True)

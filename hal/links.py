@@ -7,7 +7,9 @@ tasks: ``connection`` (open the transport, wait until it fails, back off with fu
 capped at ``reconnect_cap_s``, reopen), ``heartbeat`` (our HEARTBEAT at 1 Hz: type
 MAV_TYPE_ONBOARD_CONTROLLER, component 191, the vehicle's system id once learned),
 ``supervisor`` (stream requests, their drift check, rate windows) and ``tlog`` (flush the
-recording every second, so a SIGKILL loses at most the last second).
+recording every second, so a SIGKILL loses at most the last second). Packets are
+recorded in order, in the event loop's round after the one that received or sent them,
+so the recording never delays a setpoint.
 
 Bytes arrive in the transport's callback (asyncio protocols; serial through pyserial with
 its file descriptor in the event loop via ``add_reader``), are decoded at once by the
@@ -49,6 +51,7 @@ from hal.commands import (
     attitude_target_from_setpoint,
     encode_attitude_target,
     encode_command,
+    pack_attitude_target,
     set_message_interval,
 )
 from hal.ports import LinkStatistics, StreamStatus
@@ -200,6 +203,10 @@ class TlogWriter:
 
     def flush(self) -> None:
         self._fh.flush()
+
+    @property
+    def closed(self) -> bool:
+        return self._fh.closed
 
     def close(self) -> None:
         if not self._fh.closed:
@@ -481,6 +488,8 @@ class MavlinkLink:
         self.clock = clock
         self.codec: MavlinkCodec | None = None
         self.tlog: TlogWriter | None = None
+        self._tlog_queue: list[tuple[bytes, int]] = []  # (packet, stamp [us]) not yet written
+        self._loop: asyncio.AbstractEventLoop | None = None
         self._tg: asyncio.TaskGroup | None = None
         self._tasks: list[asyncio.Task] = []
         self._transport: _Transport | None = None
@@ -512,6 +521,7 @@ class MavlinkLink:
                                   signing_key=key, reject_unsigned=cfg.reject_unsigned)
         if cfg.tlog_path:
             self.tlog = TlogWriter(cfg.tlog_path)
+        self._loop = asyncio.get_running_loop()
         self._ready = asyncio.Event()
         self._vehicle_known = asyncio.Event()
         self._streams_changed = asyncio.Event()
@@ -538,6 +548,7 @@ class MavlinkLink:
                 if not fut.done():
                     fut.cancel()
             if self.tlog is not None:
+                self._write_tlog_queue()
                 self.tlog.close()
             self._connected = False
 
@@ -545,13 +556,29 @@ class MavlinkLink:
     def _on_data(self, data: bytes) -> None:
         received = self.clock()
         codec = self.codec
-        stamp = time.time_ns() // 1000 if self.tlog is not None else 0
-        for m in codec.feed_messages(data):
-            if self.tlog is not None:
-                self.tlog.write(bytes(m.get_msgbuf()), stamp)
-            if not codec.is_vehicle(m):
-                continue
-            self._on_vehicle_message(m, received)
+        messages = codec.feed_messages(data)
+        for m in messages:
+            if codec.is_vehicle(m):
+                self._on_vehicle_message(m, received)
+        if self.tlog is not None and messages:  # recorded after the samples are queued
+            stamp = time.time_ns() // 1000
+            for m in messages:
+                self._record(bytes(m.get_msgbuf()), stamp)
+
+    def _record(self, packet: bytes, stamp_us: int) -> None:
+        """Queue one packet for the tlog, in order. The queue is written in the event
+        loop's next round, after the telemetry task's turn (its wake-up was scheduled
+        first): recording never lies between a sample's arrival and its setpoint's
+        ``sendto`` (issue 7's latency)."""
+        if not self._tlog_queue:
+            self._loop.call_soon(self._write_tlog_queue)
+        self._tlog_queue.append((packet, stamp_us))
+
+    def _write_tlog_queue(self) -> None:
+        queue, self._tlog_queue = self._tlog_queue, []
+        if self.tlog is not None and not self.tlog.closed:  # closed: the link is closing
+            for packet, stamp_us in queue:
+                self.tlog.write(packet, stamp_us)
 
     def _on_vehicle_message(self, m, received: float) -> None:
         codec = self.codec
@@ -635,13 +662,16 @@ class MavlinkLink:
 
     # sending -------------------------------------------------------------------------------------
     def _write(self, msg) -> bool:
-        buf = self.codec.encode(msg)
-        if self.tlog is not None:
-            self.tlog.write(buf)
-        if self._transport is None or not self._transport.write(buf):
+        return self._write_packet(self.codec.encode(msg))
+
+    def _write_packet(self, buf: bytes) -> bool:
+        """Send one packed packet, then queue it for the tlog (:meth:`_record`)."""
+        sent = self._transport is not None and self._transport.write(buf)
+        if not sent:
             self._n["send_dropped"] += 1
-            return False
-        return True
+        if self.tlog is not None:
+            self._record(buf, time.time_ns() // 1000)
+        return sent
 
     def _target(self) -> tuple[int, int]:
         return (self.codec.vehicle_system or 1, self.codec.vehicle_component or 1)
@@ -659,7 +689,10 @@ class MavlinkLink:
             if self._vehicle_time_s > item.valid_until_s:
                 self._n["stale"] += 1
                 return
-            self._write(encode_attitude_target(attitude_target_from_setpoint(item), sysid, comp, ms))
+            # packed without a pymavlink message: the same bytes, a fraction of the cost
+            self._write_packet(pack_attitude_target(self.codec,
+                                                    attitude_target_from_setpoint(item),
+                                                    sysid, comp, ms))
         elif isinstance(item, AttitudeTarget):
             self._write(encode_attitude_target(item, sysid, comp, ms))
         elif isinstance(item, Command):
@@ -784,6 +817,7 @@ class MavlinkLink:
         while True:
             await asyncio.sleep(1.0)  # SIGKILL loses at most this much of the recording
             if self.tlog is not None:
+                self._write_tlog_queue()
                 self.tlog.flush()
 
     async def _supervisor_task(self) -> None:

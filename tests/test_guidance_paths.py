@@ -317,3 +317,18 @@ def test_planned_legs_are_continuous_in_position_and_course(points, transition):
             gap = math.remainder(_segment_end_course(a) - _segment_start_course(b), 2 * math.pi)
             assert abs(gap) < 1e-6
         assert a.altitude_end_m == pytest.approx(b.altitude_start_m, abs=1e-6)
+
+
+def test_an_orbit_at_another_height_is_the_validated_orbit_there():
+    # the arc's altitude ramp builds one each control cycle without re-validating
+    from companiond.guidance.paths import Orbit
+
+    orbit = Orbit(np.array([100.0, -50.0, -80.0]), 150.0, -1, 21.0)
+    moved = orbit.at_height(95.5)
+    built = Orbit(np.array([100.0, -50.0, -95.5]), 150.0, -1, 21.0)
+    assert moved.centre_ned.tolist() == built.centre_ned.tolist()
+    assert not moved.centre_ned.flags.writeable and moved.centre_ned.dtype == np.float64
+    assert (moved.radius_m, moved.direction, moved.airspeed_m_s) == (150.0, -1, 21.0)
+    assert orbit.centre_ned[2] == -80.0  # the original is untouched
+    with pytest.raises(ValueError, match="finite"):
+        orbit.at_height(math.nan)

@@ -95,3 +95,51 @@ def test_core_setpoint_becomes_the_plane_mask_with_thrust_clipped():
     assert (target.roll_rad, target.pitch_rad, target.thrust) == (0.2, -0.1, 1.0)
     m = roundtrip(c.encode_attitude_target(target, 1))
     assert m.thrust == 1.0 and m.q[0] == pytest.approx(math.cos(0.1) * math.cos(0.05), abs=1e-3)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.floats(-math.pi / 2, math.pi / 2), st.floats(-math.pi / 2, math.pi / 2))
+def test_attitude_quaternion_is_frames_quaternion_with_zero_yaw(roll, pitch):
+    from companiond.model.frames import quaternion_from_euler
+
+    q = c.attitude_quaternion(roll, pitch)
+    expected = quaternion_from_euler(roll, pitch, 0.0)
+    assert np.abs(np.array(q) - expected).max() < 1e-15
+    # the same zeros as numpy's, sign included (a -0.0 would change the packed bytes)
+    assert [math.copysign(1.0, v) for v in q if v == 0.0] == \
+        [math.copysign(1.0, v) for v in expected.tolist() if v == 0.0]
+
+
+targets = st.builds(
+    c.AttitudeTarget, st.floats(-1.5, 1.5), st.one_of(st.none(), st.floats(-1.5, 1.5)),
+    st.one_of(st.none(), st.floats(0.0, 1.0)),
+    st.one_of(st.none(), st.tuples(*[st.floats(-3.0, 3.0)] * 3)))
+
+
+@settings(max_examples=300, deadline=None)
+@given(targets, st.integers(0, 255), st.integers(0, 255), st.integers(0, 2**40),
+       st.integers(0, 255), st.integers(1, 255), st.integers(0, 255))
+def test_packed_setpoint_is_byte_for_byte_pymavlink_s(sp, sysid, compid, boot_ms, seq, src_sys,
+                                                       src_comp):
+    """The cycle's packet (no pymavlink message object) against pymavlink's own packing of
+    the same message, from the same sequence number; both codecs move on alike."""
+    ours, theirs = (MavlinkCodec(source_system=src_sys, source_component=src_comp)
+                    for _ in range(2))
+    ours.mav.seq = theirs.mav.seq = seq
+    for _ in range(2):  # the second packet: the next sequence number, on both
+        fast = c.pack_attitude_target(ours, sp, sysid, compid, boot_ms)
+        slow = theirs.encode(c.encode_attitude_target(sp, sysid, compid, boot_ms))
+        assert fast == slow
+    assert ours.statistics() == theirs.statistics()
+    (msg,) = mavlink.MAVLink(None).parse_buffer(fast)
+    assert msg.get_type() == "SET_ATTITUDE_TARGET" and msg.type_mask == sp.type_mask
+
+
+def test_a_signed_link_packs_the_setpoint_through_pymavlink_s_signing():
+    key = bytes(range(32))
+    ours, theirs = (MavlinkCodec(source_system=7, signing_key=key) for _ in range(2))
+    ours.mav.signing.timestamp = theirs.mav.signing.timestamp = 123_456_789
+    sp = c.AttitudeTarget(0.3, -0.1, 0.6)
+    fast = c.pack_attitude_target(ours, sp, 1, 1, 5000)
+    assert fast == theirs.encode(c.encode_attitude_target(sp, 1, 1, 5000))
+    assert len(fast) > 13 and fast[2] & 0x01  # MAVLINK_IFLAG_SIGNED, 13 bytes of signature

@@ -526,9 +526,7 @@ def _segment_path(segment: Segment, p_ned) -> Path:
         return segment.path
     frac = _arc_progress(segment, p_ned)
     h = segment.altitude_start_m + (segment.altitude_end_m - segment.altitude_start_m) * frac
-    orbit = segment.path
-    return Orbit(np.array([orbit.centre_ned[0], orbit.centre_ned[1], -h]), orbit.radius_m,
-                 orbit.direction, orbit.airspeed_m_s)
+    return segment.path.at_height(float(h))
 
 
 def _arrive(state: ManagerState, plan: MissionPlan, p_ned, time_s) -> ManagerState:
@@ -629,8 +627,9 @@ def cross_track_error(path: Path, p_ned) -> float:
     (B&M sec. 10.1, ``e_py``), positive outside an orbit."""
     if isinstance(path, Line):
         chi_q = path.course_rad
-        e = np.asarray(p_ned, float) - path.origin_ned
-        return -math.sin(chi_q) * e[0] + math.cos(chi_q) * e[1]
+        r = path.origin_ned
+        en, ee = float(p_ned[0]) - r[0], float(p_ned[1]) - r[1]  # scalars: once a cycle
+        return float(-math.sin(chi_q) * en + math.cos(chi_q) * ee)
     c = path.centre_ned
     return math.hypot(p_ned[0] - c[0], p_ned[1] - c[1]) - path.radius_m
 

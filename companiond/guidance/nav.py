@@ -66,6 +66,30 @@ class NavState:
                 raise ValueError(f"NavState.{name} must be finite, got {value!r}")
             object.__setattr__(self, name, value)
 
+    @classmethod
+    def from_checked(cls, p_ned: tuple[float, float, float], v_ned: tuple[float, float, float],
+                     airspeed: float, course: float, heading: float, roll: float, pitch: float,
+                     wind_ned: tuple[float, float, float], time_s: float) -> NavState:
+        """A state from Python floats the caller has already checked to be finite.
+
+        The control cycle's fast path (:func:`companiond.onboard.nav_from_cycle_estimate`):
+        the same object the validating constructor builds, without its dozen numpy calls
+        (about 20 us a cycle, several times that on a cold cache). Passing a non-finite or
+        non-float value here is a bug in the caller; nothing checks it.
+        """
+        nav = object.__new__(cls)
+        put = object.__setattr__
+        put(nav, "p_ned", np.array(p_ned))
+        put(nav, "v_ned", np.array(v_ned))
+        put(nav, "airspeed", airspeed)
+        put(nav, "course", course)
+        put(nav, "heading", heading)
+        put(nav, "roll", roll)
+        put(nav, "pitch", pitch)
+        put(nav, "wind_ned", np.array(wind_ned))
+        put(nav, "time_s", time_s)
+        return nav
+
     @property
     def ground_speed(self) -> float:
         """Horizontal ground speed ``Vg`` [m/s]."""

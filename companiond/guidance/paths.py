@@ -177,6 +177,19 @@ class Orbit:
         if not (math.isfinite(self.airspeed_m_s) and self.airspeed_m_s > 0.0):
             raise ValueError(f"Orbit.airspeed_m_s must be positive, got {self.airspeed_m_s!r}")
 
+    def at_height(self, height_m: float) -> Orbit:
+        """This orbit with its centre at ``height_m`` above home [m] (an arc's altitude ramp,
+        each control cycle: built from this valid orbit without re-validating it)."""
+        if not math.isfinite(height_m):
+            raise ValueError(f"Orbit height must be finite, got {height_m!r}")
+        centre = np.array((self.centre_ned[0], self.centre_ned[1], -height_m))
+        centre.setflags(write=False)
+        orbit = object.__new__(Orbit)
+        for name, value in (("centre_ned", centre), ("radius_m", self.radius_m),
+                            ("direction", self.direction), ("airspeed_m_s", self.airspeed_m_s)):
+            object.__setattr__(orbit, name, value)
+        return orbit
+
     def course_at(self, p_ned) -> float:
         """Course of the orbit's tangent at the point of the circle nearest ``p_ned`` [rad]."""
         angle = math.atan2(p_ned[1] - self.centre_ned[1], p_ned[0] - self.centre_ned[0])
