@@ -183,3 +183,83 @@ def test_identified_airframe_round_trips_through_toml(identified, tmp_path):
     for name, value in ide.values.items():
         assert _value_of(back, name) == pytest.approx(value, rel=1e-4, abs=1e-6) or \
             name == "propulsion.thrust_gain"
+
+
+def _axial_signals(truth, n: int = 3000, seed: int = 11) -> dict:
+    """Filtered-signal dict (as ``_ee_signals`` returns) of an axial force made by ``truth``."""
+    from companiond.model.dynamics import propeller_thrust_torque
+
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) * 0.02
+    Va = 20.0 + 4.0 * np.sin(0.11 * t)
+    thr = np.clip(0.55 + 0.3 * np.sin(0.37 * t + 1.0), 0.0, 1.0)
+    alpha = 0.05 + 0.03 * np.sin(0.23 * t + 2.0)
+    qh = 0.001 * np.sin(1.3 * t)
+    de = -0.02 + 0.01 * np.sin(0.9 * t)
+    A, G = truth.aero, truth.geometry
+    qS = 0.5 * truth.environment.rho * Va**2 * G.S_wing
+    C_L_lin = A.C_L_0 + A.C_L_alpha * alpha
+    lift = C_L_lin + A.C_L_q * qh + A.C_L_delta_e * de
+    C_D = A.C_D_p + C_L_lin**2 * G.S_wing / (math.pi * G.e * G.b**2) + A.C_D_q * qh + A.C_D_delta_e * de
+    T, _ = propeller_thrust_torque(Va, thr, truth)
+    fx = T - qS * (C_D * np.cos(alpha) - lift * np.sin(alpha)) + rng.normal(0.0, 0.5, n)
+    nd = {"1": np.ones(n), "alpha": alpha, "qh": qh, "de": de, "qbar_S": qS, "Va": Va, "thr": thr,
+          "_F_x": fx}
+    return {"nd": nd, "segments": [n]}
+
+
+def test_axial_force_fit_recovers_the_propeller_and_a_positive_drag():
+    """A template propeller of the wrong size and speed sensitivity (the SITL case: its
+    output-error fit traded a negative thrust against a negative C_D_p) is replaced by the
+    axial-force equation's: thrust level and its fall with airspeed, drag polar >= 0."""
+    import dataclasses
+
+    from companiond.diagnose.identify import _apply, _axial_fit
+
+    tmpl = load_airframe("aerosonde")
+    truth = _apply(tmpl, {"propulsion.thrust_gain": 2.5, "propulsion.speed_gain": 0.3})
+    truth = dataclasses.replace(truth, aero=dataclasses.replace(truth.aero, C_D_p=0.04),
+                                geometry=dataclasses.replace(truth.geometry, e=0.7))
+    values, sigma, info = _axial_fit(_axial_signals(truth), tmpl, tmpl)
+    assert info["axial_fit"] == "accepted", info
+    assert info["axial_fit_rms_N"][1] < 0.1 * info["axial_fit_rms_N"][0]
+    assert values["propulsion.thrust_gain"] == pytest.approx(2.5, rel=0.05)
+    assert values["propulsion.speed_gain"] == pytest.approx(0.3, abs=0.05)
+    assert values["C_D_p"] == pytest.approx(0.04, abs=0.01) and values["C_D_p"] >= 0.0
+    assert values["geometry.e"] == pytest.approx(0.7, rel=0.15)
+    true = {"propulsion.thrust_gain": 2.5, "propulsion.speed_gain": 0.3, "C_D_p": 0.04, "geometry.e": 0.7}
+    for k in values:  # honest uncertainties
+        assert abs(values[k] - true[k]) < 4 * sigma[k] + 1e-9, (k, values, sigma)
+
+
+def test_axial_force_fit_keeps_a_template_that_is_already_right():
+    from companiond.diagnose.identify import _axial_fit
+
+    tmpl = load_airframe("aerosonde")
+    values, _, info = _axial_fit(_axial_signals(tmpl), tmpl, tmpl)
+    assert values == {} and info["axial_fit"].startswith("not accepted"), info
+
+
+def test_samples_off_the_steady_wind_are_left_out(identified):
+    """Where the ground velocity and the airspeed disagree with one steady wind (a wind
+    gradient near the ground, a gust), the identification leaves the samples out."""
+    import dataclasses
+
+    from companiond.diagnose.identify import _steady_wind_mask
+
+    path, _ = identified[SEEDS[0]]
+    flight = load_flight(path, load_airframe("aerosonde"))
+    assert flight.pitot_ok
+    keep, excluded = _steady_wind_mask(flight)
+    assert excluded < 1.0, excluded  # a steady-wind flight keeps (nearly) everything
+    a = flight.arrays
+    idx = np.flatnonzero(flight.airborne)
+    k0 = idx[idx.size // 2]
+    n = round(4.0 / a.dt)
+    v = a.v_ned.copy()
+    v[k0:k0 + n, 0] += 2.5  # 4 s in 2.5 m/s more wind from the south than elsewhere
+    shear = dataclasses.replace(flight, arrays=dataclasses.replace(a, v_ned=v))
+    keep, excluded = _steady_wind_mask(shear)
+    assert 3.0 < excluded < 9.0, excluded
+    assert not np.any(keep[k0 + 20:k0 + n - 20])
+    assert np.all(keep[idx[: idx.size // 4]])

@@ -41,6 +41,18 @@ colored residuals", NASA CR-194893, 1994): ``Cov = (X^T X)^-1 [sum_k R_ee(k) sum
 x_{i-k}^T] (X^T X)^-1`` with the residual autocorrelation ``R_ee`` (the filtered residual
 is coloured; ``s^2 (X^T X)^-1`` would be several times too small).
 
+**1b. Axial force** (:func:`_axial_fit`). The accelerometer's x axis measures thrust
+minus drag: when the template's propeller and drag polar miss it by more than
+``AXIAL_MISFIT`` of the weight, the thrust level, its fall with airspeed and the drag polar
+(``C_D_p`` >= 0, ``e``) are fitted to it by robust nonlinear least squares, keeping the
+template's motor (shaft speed, torque). Without this step a template propeller of another
+aircraft let the output error trade an impossible thrust against a negative drag
+(ArduPlane SITL, Aerosonde template: thrust -40..-130 N at every throttle, C_D_p -0.53).
+
+**1c. Steady wind only** (:func:`_steady_wind_mask`). Samples where the airspeed and the
+ground velocity disagree with one steady wind (a wind gradient in the climb-out, a gust) are
+left out of both steps: their alpha, beta and qbar are wrong by what the wind is off.
+
 **2. Output error on windows.** The equation-error estimates start a Gauss-Newton
 (``least_squares``) fit on the windowed simulations ``diagnose`` scores
 (model.simulate_windows: the model core's batch integrator, each candidate an aircraft with
@@ -142,6 +154,8 @@ class Identified:
         def key(k):
             if k == "propulsion.thrust_gain":
                 return "propulsion.C_T0"
+            if k == "propulsion.speed_gain":
+                return "propulsion.C_T1"
             return k if "." in k else f"aero.{k}"
 
         for k, why in self.held.items():
@@ -151,6 +165,9 @@ class Identified:
             if k == "propulsion.thrust_gain":
                 out[key(k)] = (f"C_T0..C_T2 scaled by {self.values[k]:.3f} +- {v:.2g} (thrust at every "
                                f"advance ratio), identified by {how} from {self.source}")
+            elif k == "propulsion.speed_gain":
+                out[key(k)] = (f"C_T1, C_T2 scaled by {self.values[k]:.3f} +- {v:.2g} (fall of "
+                               f"thrust with airspeed), identified by {how} from {self.source}")
             else:
                 out[key(k)] = f"identified by {how} from {self.source}: +- {v:.3g} (1 sigma)"
         return out
@@ -308,6 +325,7 @@ def _ee_signals(flight: Flight, airframe: Airframe, wind_ned=None) -> dict:
             "qS_ph": 0.25 * rho * Va * G.b * omega[:, 0] * G.S_wing,
             "qS_rh": 0.25 * rho * Va * G.b * omega[:, 2] * G.S_wing,
             "de": d[:, 0], "da": d[:, 1], "dr": d[:, 2], "Va": Va,
+            "Fx": force[:, 0], "thr": np.clip(d[:, 3], 0.0, 1.0),
         }
         for k in ("alpha", "beta", "de", "da", "dr"):
             raw[f"qS_{k}"] = raw["qS"] * raw[k]
@@ -330,6 +348,8 @@ def _ee_signals(flight: Flight, airframe: Airframe, wind_ned=None) -> dict:
             out_nd[k].append(src[inner] / qS_f)
         out_nd["Va"].append(filt["Va"][inner])
         out_nd["t"].append(a.time_s[sl][inner])
+        out_nd.setdefault("_F_x", []).append(filt["Fx"][inner])  # m a_x: aerodynamic + thrust [N]
+        out_nd.setdefault("thr", []).append(filt["thr"][inner])
         out_nd.setdefault("_C_m", []).append(target["C_m"][inner] / (qS_f * G.c))
         out_nd.setdefault("_C_ell", []).append(target["C_ell"][inner] / (qS_f * G.b))
         out_nd.setdefault("_C_n", []).append(target["C_n"][inner] / (qS_f * G.b))
@@ -389,6 +409,59 @@ def _slow_rate_hz(flight: Flight) -> float:
     may carry its rates faster than its attitude (ALFA: attitude at 2.6 Hz)."""
     att = float(flight.extra.get("rates", {}).get("attitude", flight.native_rate_hz) or 0.0)
     return min(flight.native_rate_hz, att) if att > 0 else flight.native_rate_hz
+
+
+#: Air data and wind triangle must agree within this many robust standard deviations of
+#: their (2-s averaged) difference, and within ``STEADY_WIND_MIN_M_S``, for a sample to count
+#: as flown in the steady wind the identification assumes.
+STEADY_WIND_SIGMAS = 4.0
+STEADY_WIND_MIN_M_S = 0.5
+
+
+def _steady_wind_mask(flight: Flight) -> tuple[np.ndarray, float]:
+    """Samples where the airspeed agrees with the ground velocity minus one steady wind.
+
+    Identification assumes one steady wind over the flight (the air-relative velocity is
+    ``v_ned - w``). Near the ground the wind has a gradient (boundary layer; the ArduPlane
+    SITL flight's wind grows as the square root of height up to 60 m, so its climb-out flies
+    in half the wind), and gusts break it for a while: there the regressors alpha, beta, and
+    qbar are wrong by what the wind is off, and a few seconds of that decided the lift and
+    pitch derivatives (measured on the SITL flight, identified on 0-150 s, held-out 150-281 s
+    with the identification's wind and pitot gain: 127x -> 86x the noise with the 6 s of
+    climb-out this leaves out). Where the pitot is usable, its reading
+    (scaled by its median ratio to the triangle) is compared with ``|v_ned - w|``; 2-s runs
+    whose difference is beyond ``STEADY_WIND_SIGMAS`` robust sigmas (and 0.5 m/s) are left
+    out, with 1 s either side. Without a pitot nothing can be checked: all samples stay.
+
+    Returns the mask and the seconds it excludes.
+    """
+    from scipy.ndimage import binary_dilation, uniform_filter1d
+
+    from companiond.diagnose.pipeline import _wind_evidence
+
+    a = flight.arrays
+    keep = np.ones(flight.airborne.size, bool)
+    if not flight.pitot_ok:
+        return keep, 0.0
+    w, _ = _wind_evidence(flight)
+    if w is None:
+        return keep, 0.0
+    m = flight.airborne & np.isfinite(a.Va)
+    if np.count_nonzero(m) < 100:
+        return keep, 0.0
+    tri = np.linalg.norm(a.v_ned - np.asarray(w, float)[None, :], axis=1)
+    gain = float(np.median(a.Va[m] / np.maximum(tri[m], 1.0)))
+    r = np.where(m, np.nan_to_num(a.Va) - gain * tri, 0.0)
+    n2 = max(1, round(2.0 / a.dt))
+    rs = uniform_filter1d(r, n2)
+    cnt = uniform_filter1d(m.astype(float), n2)
+    rs = np.where(cnt > 0.5, rs / np.maximum(cnt, 1e-9), 0.0)
+    med = float(np.median(rs[m]))
+    mad = 1.4826 * float(np.median(np.abs(rs[m] - med)))
+    bad = m & (np.abs(rs - med) > max(STEADY_WIND_SIGMAS * mad, STEADY_WIND_MIN_M_S))
+    bad = binary_dilation(bad, iterations=max(1, round(1.0 / a.dt)))
+    keep = ~bad
+    return keep, float(np.count_nonzero(bad & flight.airborne) * a.dt)
 
 
 def _noise_levels(flight: Flight) -> tuple[float, float, float, float, float]:
@@ -568,7 +641,109 @@ def _equation_error(flight: Flight, template: Airframe):
         values.update(v)
         sigma.update(s)
         r2[eq] = r
-    return values, sigma, r2, held, n, sig["filter_hz"]
+    return values, sigma, r2, held, n, sig["filter_hz"], sig
+
+
+#: The axial-force fit replaces the template's propeller and drag polar only when these miss
+#: the measured axial force by more than this fraction of the weight (RMS): a template that
+#: is right (or nearly) is not re-fitted on filter-level detail.
+AXIAL_MISFIT = 0.02
+#: Free terms of the axial-force equation: (name, lower bound, upper bound). Positive terms
+#: are fitted in log form. ``C_D_p`` >= 0: a parasitic drag is a drag.
+_AXIAL_TERMS = (("propulsion.thrust_gain", 0.02, 50.0), ("propulsion.speed_gain", 0.0, 3.0),
+                ("C_D_p", 0.0, 1.0), ("geometry.e", 0.2, 3.0))
+
+
+def _axial_fit(sig: dict, template: Airframe, airframe: Airframe) -> tuple[dict, dict, dict]:
+    """Equation error of the axial force: propeller and drag polar from ``m a_x``.
+
+    The accelerometer's x axis measures thrust minus drag plus the lift's forward component,
+    ``m a_x = T(V_a, delta_t) - qbar S (C_D cos alpha - C_L sin alpha)`` with ``C_L`` the lift
+    already identified and ``C_D = C_D_p + C_L_lin^2 S / (pi e b^2) + C_D_q c q/2V_a +
+    C_D_delta_e delta_e`` (dynamics.md). Thrust and drag are seen only as this difference;
+    they separate through the throttle, which moves the thrust alone. The propeller keeps the
+    model core's motor/propeller form (B&M 2nd ed. 4.3) and the template's motor (shaft speed
+    and torque), with two free terms of physical meaning: the thrust level (``thrust_gain``
+    on C_T0..C_T2) and its fall with airspeed (``speed_gain`` on the advance-ratio slopes
+    C_T1, C_T2); with the drag polar ``C_D_p`` >= 0 and ``e``. A template propeller measured on another
+    aircraft is otherwise forced to explain a thrust it cannot have: the output error then
+    trades it against the drag polar (measured on SITL: thrust negative at full throttle,
+    C_D_p -0.53). Nonlinear least squares (soft-L1, robust to spikes) on the filtered
+    signals; uncertainties are the coloured-residual bounds of the linearised problem.
+
+    Returns (values, sigmas, info); empty when the fit does not beat the template's axial
+    model by 10 % or the flight does not move the throttle.
+    """
+    from companiond.model.dynamics import propeller_thrust_torque as _prop
+
+    nd = sig["nd"]
+    if "_F_x" not in nd or nd["_F_x"].size < 50:
+        return {}, {}, {}
+    thr, Va, y = nd["thr"], nd["Va"], nd["_F_x"]
+    if np.std(thr) < 0.02:
+        return {}, {}, {"axial_fit": "not run (throttle hardly moves)"}
+    A, G = airframe.aero, airframe.geometry
+    alpha, qh, de, qS = nd["alpha"], nd["qh"], nd["de"], nd["qbar_S"]
+    C_L_lin = A.C_L_0 + A.C_L_alpha * alpha
+    lift = C_L_lin + A.C_L_q * qh + A.C_L_delta_e * de
+    ca, sa = np.cos(alpha), np.sin(alpha)
+    ind = C_L_lin**2 * G.S_wing / (math.pi * G.b**2)
+    fixed_drag = A.C_D_q * qh + A.C_D_delta_e * de
+    names = [n for n, _, _ in _AXIAL_TERMS]
+    log_terms = {"propulsion.thrust_gain", "geometry.e"}
+    start = {"propulsion.thrust_gain": 1.0, "propulsion.speed_gain": 1.0,
+             "C_D_p": max(float(A.C_D_p), 1e-3), "geometry.e": float(G.e)}
+    lo = {n: (l if l is not None else start[n] * 1e-2) for n, l, _ in _AXIAL_TERMS}
+    hi = {n: (h if h is not None else start[n] * 1e2) for n, _, h in _AXIAL_TERMS}
+
+    def to_x(v):
+        return np.array([math.log(v[n]) if n in log_terms else v[n] for n in names])
+
+    def from_x(x):
+        return {n: (math.exp(x[i]) if n in log_terms else float(x[i])) for i, n in enumerate(names)}
+
+    def predict(v):
+        af = _apply(template, {k: val for k, val in v.items() if k.startswith("propulsion.")})
+        with np.errstate(all="ignore"):
+            T, _ = _prop(Va, thr, af)
+        C_D = v["C_D_p"] + ind / v["geometry.e"] + fixed_drag
+        return np.nan_to_num(T, nan=-1e6) - qS * (C_D * ca - lift * sa)
+
+    scale = max(float(np.std(y)), 1e-6)
+
+    def resid(x):
+        return (predict(from_x(x)) - y) / scale
+
+    x0 = to_x(start)
+    bl = np.array([math.log(lo[n]) if n in log_terms else lo[n] for n in names])
+    bh = np.array([math.log(hi[n]) if n in log_terms else hi[n] for n in names])
+    x0 = np.clip(x0, bl + 1e-9, bh - 1e-9)
+    e_template = (predict({**start, "C_D_p": float(A.C_D_p)}) - y)
+    try:
+        res = optimize.least_squares(resid, x0, bounds=(bl, bh), loss="soft_l1", f_scale=2.0,
+                                     max_nfev=200, x_scale=1.0)
+    except (ValueError, np.linalg.LinAlgError):
+        return {}, {}, {"axial_fit": "failed"}
+    v = from_x(res.x)
+    e = predict(v) - y
+    rms0, rms1 = float(np.sqrt(np.mean(e_template**2))), float(np.sqrt(np.mean(e**2)))
+    info = {"axial_fit_rms_N": [round(rms0, 3), round(rms1, 3)]}
+    if not rms1 < 0.9 * rms0:
+        info["axial_fit"] = "not accepted (no better than the template's propeller and drag)"
+        return {}, {}, info
+    # coloured-residual covariance of the linearised problem, in the natural units
+    Jx = res.jac * scale
+    dvdx = np.array([v[n] if n in log_terms else 1.0 for n in names])
+    X = Jx / dvdx[None, :]
+    active = np.abs(res.active_mask) == 0
+    sd = np.full(len(names), np.inf)
+    if np.any(active):
+        cov = colored_covariance(X[:, active], e, sig["segments"])
+        sd[active] = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    info["axial_fit"] = "accepted"
+    vals = {n: v[n] for n in names}
+    sig_out = {n: float(sd[i]) for i, n in enumerate(names)}
+    return vals, sig_out, info
 
 
 # ------------------------------------------------------------------------ output error
@@ -585,7 +760,7 @@ def _windows_problem(flight: Flight, airframe: Airframe, max_windows: int):
 #: template (mixed estimation; Klein & Morelli 5.6): a different airframe's template is a
 #: weak prior, so these are wide.
 _OE_EXTRA = (("C_D_p", 0.05), ("geometry.e", 0.5), ("propulsion.thrust_gain", 0.5),
-             ("propulsion.V_max", 0.3))
+             ("propulsion.speed_gain", 0.5), ("propulsion.V_max", 0.3))
 #: Prior standard deviation of an equation coefficient [fraction of max(|template|, floor)].
 _PRIOR_REL = 1.0
 #: Output-error iterations (function evaluations of least_squares).
@@ -593,17 +768,28 @@ OE_MAX_NFEV = 15
 
 
 def _apply(airframe: Airframe, changes: dict) -> Airframe:
-    """``airframe`` with ``changes`` (aero names, ``geometry.e``, ``propulsion.*``; the
-    synthetic ``propulsion.thrust_gain`` scales C_T0..C_T2, i.e. the thrust at every
-    advance ratio). Values may be ``(N,)`` arrays (batched candidates)."""
+    """``airframe`` with ``changes`` (aero names, ``geometry.e``, ``propulsion.*``). Two
+    synthetic propeller terms: ``propulsion.thrust_gain`` scales C_T0..C_T2 (the thrust at
+    every advance ratio), ``propulsion.speed_gain`` scales the thrust's advance-ratio slopes
+    C_T1, C_T2 (how fast the thrust falls with airspeed at a given shaft speed). Neither
+    touches the torque coefficients, so the motor's speed and the propeller torque stay the
+    template's (freeing those made the torque absurd: thrust/torque ratios no propeller has).
+    Values may be ``(N,)`` arrays (batched candidates)."""
     aero, geo, prop = {}, {}, {}
+    P = airframe.propulsion
+    gain = changes.get("propulsion.thrust_gain")
+    speed = changes.get("propulsion.speed_gain")
+    if gain is not None or speed is not None:
+        g = 1.0 if gain is None else gain
+        sp = 1.0 if speed is None else speed
+        prop["C_T0"] = P.C_T0 * g
+        prop["C_T1"] = P.C_T1 * g * sp
+        prop["C_T2"] = P.C_T2 * g * sp
     for k, v in changes.items():
+        if k in ("propulsion.thrust_gain", "propulsion.speed_gain"):
+            continue
         if k.startswith("geometry."):
             geo[k.split(".", 1)[1]] = v
-        elif k == "propulsion.thrust_gain":
-            P = airframe.propulsion
-            for c in ("C_T0", "C_T1", "C_T2"):
-                prop[c] = prop.get(c, getattr(P, c)) * v
         elif k.startswith("propulsion."):
             prop[k.split(".", 1)[1]] = v
         else:
@@ -619,7 +805,7 @@ def _apply(airframe: Airframe, changes: dict) -> Airframe:
 
 
 def _value_of(airframe: Airframe, name: str) -> float:
-    if name == "propulsion.thrust_gain":
+    if name in ("propulsion.thrust_gain", "propulsion.speed_gain"):
         return 1.0
     if "." in name:
         sec, key = name.split(".", 1)
@@ -684,7 +870,8 @@ def _oe_covariance(Jm: np.ndarray, f0: np.ndarray, W: int, n: int, m: int,
 
 
 def _output_error(flight: Flight, template: Airframe, airframe: Airframe, values: dict, sigma: dict,
-                  held: dict, max_windows: int = 40, max_nfev: int | None = None):
+                  held: dict, max_windows: int = 40, max_nfev: int | None = None, axial: bool = False,
+                  rel_base: dict | None = None):
     """Refine the coefficients on windowed simulations (mixed estimation, template prior).
 
     Free: the equation coefficients the flight excites (resolved by equation error or not), the drag
@@ -700,6 +887,7 @@ def _output_error(flight: Flight, template: Airframe, airframe: Airframe, values
     from companiond.diagnose.explain import _effective_tau
     from companiond.diagnose.pipeline import _wind_evidence
 
+    rel_base = rel_base or {}
     init = reconstructed_state(flight, airframe)
     if init is not None:
         flight = dataclasses.replace(flight, arrays=dataclasses.replace(flight.arrays, init_state=init))
@@ -710,6 +898,8 @@ def _output_error(flight: Flight, template: Airframe, airframe: Airframe, values
     # term held at a wrong template value would bias every other estimate
     stay = {k for k, why in held.items() if why.startswith("not excited")}
     extra = [k for k, _ in _OE_EXTRA]
+    if not axial:  # the thrust's fall with airspeed is freed only where the axial force asked
+        extra.remove("propulsion.speed_gain")
     if _slow_rate_hz(flight) < 8.0:
         # a slow log (ALFA: attitude at 2.6 Hz) cannot carry thirty free terms: only what the
         # equation error resolved is refined (measured: freeing the rest fits the flight
@@ -721,6 +911,8 @@ def _output_error(flight: Flight, template: Airframe, airframe: Airframe, values
     x_t = np.array([_value_of(template, k) for k in names])
     x0 = np.array([_value_of(airframe, k) for k in names])
     rel_extra = dict(_OE_EXTRA)
+    # drag polar and propeller: the prior is the template's polar and the axial-force
+    # equation's propeller when it ran (the synthetic gains are relative to the airframe)
     prior_sd = np.array([rel_extra[k] * max(abs(x_t[i]), 1e-3) if k in rel_extra
                          else _PRIOR_REL * _scale_of(k, x_t[i], x_t[i]) for i, k in enumerate(names)])
     w_ev, _ = _wind_evidence(flight)
@@ -748,6 +940,26 @@ def _output_error(flight: Flight, template: Airframe, airframe: Airframe, values
     s2 = max(float(np.mean(r_start**2)), 1.0)
     tau = _effective_tau(r_start)
     prior_w = 1.0 / (prior_sd * math.sqrt(s2 * tau))
+
+    def bound_of(j: int) -> tuple[float, float]:
+        """Physical bounds of column ``j`` of the full vector."""
+        if j == x0.size - 1:
+            return 0.5, 1.5
+        if j >= nc:
+            return -np.inf, np.inf
+        k = names[j]
+        if k == "geometry.e":  # an Oswald factor is a fraction, physically
+            return 0.2, 3.0
+        if k in ("propulsion.V_max", "propulsion.thrust_gain"):
+            return 0.05 * x_t[j], 20.0 * x_t[j]
+        if k == "propulsion.speed_gain":
+            return 0.0, 3.0
+        if k == "C_D_p" and axial:
+            # a parasitic drag is a drag: where the template's propeller could not explain the
+            # axial force, thrust and drag would otherwise trade without limit (SITL: C_D_p
+            # -0.53 against a negative thrust)
+            return 0.0, 1.0
+        return -np.inf, np.inf
 
     def run(free: np.ndarray, x_start: np.ndarray, nfev: int):
         """One Gauss-Newton fit of the ``free`` columns from ``x_start``; (x, f0, Jm, shape,
@@ -782,15 +994,8 @@ def _output_error(flight: Flight, template: Airframe, airframe: Airframe, values
             cache[key] = (np.concatenate([f0, pr]), np.vstack([Jm, Jp]), r.shape[1:], f0, Jm)
             return cache[key]
 
-        lo = np.full(fidx.size, -np.inf)
-        hi = np.full(fidx.size, np.inf)
-        for i, j in enumerate(fidx):
-            if j < nc and names[j] == "geometry.e":  # an Oswald factor is a fraction, physically
-                lo[i], hi[i] = 0.2, 3.0
-            elif j < nc and names[j] in ("propulsion.V_max", "propulsion.thrust_gain"):
-                lo[i], hi[i] = 0.05 * x_t[j], 20.0 * x_t[j]
-            if j == x0.size - 1:
-                lo[i], hi[i] = 0.5, 1.5
+        lo = np.array([bound_of(j)[0] for j in fidx])
+        hi = np.array([bound_of(j)[1] for j in fidx])
         x_init = np.clip(x_start[fidx], lo + 1e-9, hi - 1e-9)
         f_start = both(x_init)[3]
         res = optimize.least_squares(lambda x: both(x)[0], x_init, jac=lambda x: both(x)[1],
@@ -802,7 +1007,7 @@ def _output_error(flight: Flight, template: Airframe, airframe: Airframe, values
     def classify(x_best, f0, Jm, shape, fidx):
         W, n, m = shape
         prior_info = np.array([prior_w[j] ** 2 if j < nc else 0.0 for j in fidx])
-        sd_f = np.sqrt(_oe_covariance(Jm, f0, W, n, m, prior_info))
+        sd_f = np.sqrt(np.maximum(_oe_covariance(Jm, f0, W, n, m, prior_info), 0.0))
         ok, weak, wrong = {}, {}, {}
         for i, j in enumerate(fidx):
             if j >= nc:
@@ -811,7 +1016,9 @@ def _output_error(flight: Flight, template: Airframe, airframe: Airframe, values
             sign = _SIGN.get(k)
             if sign is not None and np.sign(v) != sign:
                 wrong[j] = f"output error gave {v:+.3g}, the wrong sign: template value kept"
-            elif sd_f[i] > MAX_REL_SIGMA * _scale_of(k, x_t[j], v) or sd_f[i] > 0.5 * prior_sd[j]:
+            elif sd_f[i] > MAX_REL_SIGMA * _scale_of(k, x_t[j], v) or sd_f[i] > 0.5 * prior_sd[j] \
+                    or min(abs(v - b) for b in bound_of(j)) < 1e-6 * max(abs(v), 1.0):
+                # on a physical bound the local curvature is no uncertainty: not identified
                 weak[j] = (v, float(sd_f[i]))
             else:
                 ok[j] = (v, float(sd_f[i]))
@@ -852,6 +1059,8 @@ def _output_error(flight: Flight, template: Airframe, airframe: Airframe, values
             x_best[j] = x_t[j]
             held[names[j]] = why
     for j, (v, sd) in weak.items():
+        f = rel_base.get(names[j], 1.0)  # synthetic gains: relative to the template's propeller
+        v, sd = v * f, sd * f
         held[names[j]] = (f"not resolved by the flight: {v:+.4g} +- {sd:.2g} (template {x_t[j]:+.4g}); "
                           "the jointly fitted value is written, weakly determined")
     new_vals = {names[j]: v for j, (v, _) in ok.items()}
@@ -886,16 +1095,57 @@ def identify_from_flight(flight: Flight, template: Airframe, source: str = "",
     ------
     RecordingUnusable : too few airborne samples with accelerations.
     """
-    values, sigma, r2, held, n, fc = _equation_error(flight, template)
+    steady, excluded_s = _steady_wind_mask(flight)
+    if excluded_s > 0.0:
+        flight = dataclasses.replace(flight, airborne=flight.airborne & steady)
+    values, sigma, r2, held, n, fc, sig = _equation_error(flight, template)
     A = template.aero
     airframe = dataclasses.replace(template, aero=dataclasses.replace(A, **values),
                                    name=f"{template.name}-identified")
     method = {"equation_error": f"filtered least squares, {fc:.1f} Hz zero-phase Butterworth; "
                                 "Morelli-Klein coloured-residual covariance",
               "output_error": "not run"}
+    if excluded_s > 0.0:
+        method["excluded_not_steady_wind_s"] = round(excluded_s, 1)
+    if _slow_rate_hz(flight) >= 8.0:
+        ax_vals, ax_sig, ax_info = _axial_fit(sig, template, airframe)
+    else:
+        # a slow log (ALFA: attitude 2.6 Hz, servos 4 Hz) keeps the template's propeller, as
+        # its output error keeps what equation error did not resolve (measured: the axial fit
+        # on the July ALFA flight took the October flight from 75x to 134x the noise)
+        ax_vals, ax_sig, ax_info = {}, {}, {"axial_fit": "not run (streams slower than 8 Hz)"}
+    if ax_vals and ax_info["axial_fit_rms_N"][0] < AXIAL_MISFIT * template.mass.mass * \
+            template.environment.gravity:
+        # the template's propeller and polar already explain the axial force: keep them
+        ax_info["axial_fit"] = (f"not needed (template's axial misfit {ax_info['axial_fit_rms_N'][0]:.3g} N "
+                                f"is under {AXIAL_MISFIT:.0%} of the weight)")
+        ax_vals = {}
+    method.update(ax_info)
+    if ax_vals:
+        airframe = _apply(airframe, ax_vals)
+        for k, v in ax_vals.items():
+            if np.isfinite(ax_sig[k]) and ax_sig[k] <= MAX_REL_SIGMA * max(abs(v), 1e-3):
+                values[k], sigma[k] = v, ax_sig[k]
+            else:
+                held[k] = (f"not resolved by the flight: {v:+.4g} +- {ax_sig[k]:.2g} (axial-force "
+                           "equation); the fitted value is written, weakly determined")
     if output_error and values:
-        airframe, values, sigma, info = _output_error(flight, template, airframe, values, sigma, held)
+        airframe, values, sigma, info = _output_error(
+            flight, template, airframe, values, sigma, held, axial=bool(ax_vals),
+            rel_base={k: v for k, v in ax_vals.items() if k in ("propulsion.thrust_gain",
+                                                                 "propulsion.speed_gain")})
         method.update(info)
+        for k in ("propulsion.thrust_gain", "propulsion.speed_gain"):
+            # the output error's propeller gains are relative to the axial fit's: compose them
+            if k in values and k in ax_vals:
+                values[k] *= ax_vals[k]
+                sigma[k] *= ax_vals[k]
+                lo, hi = next((lo, hi) for n_, lo, hi in _AXIAL_TERMS if n_ == k)
+                if min(abs(ax_vals[k] - lo), abs(ax_vals[k] - hi)) < 1e-6 * max(abs(ax_vals[k]), 1.0):
+                    # on its physical bound the curvature is no uncertainty: reported as such
+                    held[k] = (f"not resolved by the flight: {values.pop(k):+.4g} at its bound "
+                               f"[{lo:g}, {hi:g}] (axial-force equation); the value is written")
+                    sigma.pop(k)
     for k in values:
         held.pop(k, None)
     return Identified(airframe, values, sigma, r2, n, source or Path(flight.path).name, held, method)
