@@ -17,10 +17,13 @@ Also the 9-dof NEES (position, velocity, attitude) share inside its two-sided 95
 chi-square interval and each component's mean ``e^2 / P`` ("z2"; p_n p_e p_d v_n v_e v_d
 dth_n dth_e dth_d), and the 6-dof one of velocity and attitude, for the filters above
 (real parts' noise) and for ``matched``: the bridge's own sensor noise
-(:func:`bridge_matched_params`, autopilot heading). The position part is not consistent on
-the bridge with any of them: its GPS error is a 60 s Gauss-Markov drift (1 m vertical),
-which a filter anchored to the GPS cannot see and which fused as white noise averages down
-in its covariance, not in its error (``p_d`` e^2/P 7-44).
+(:func:`bridge_matched_params`, autopilot heading). The bridge's GPS error is a 60 s
+Gauss-Markov drift (0.5 m horizontal, 1 m vertical) plus white noise: the filter carries
+the drift as three Gauss-Markov states (ekf docstring), ``matched`` with the bridge's own
+sigma and time constant. Fused as white noise (before those states) it averaged down in the
+covariance, not in the error: down position e^2/P 7-48. The position NEES of one flight
+rests on few independent drift values (a 60 s correlation): read it on long flights
+(``SECONDS`` 300-600).
 
 Run: ``/opt/venv/bin/python benchmarks/bench_estimation_simbridge.py [N_FLIGHTS] [SECONDS]``
 (default 3 flights of 120 s, ~3 min). Prints figures; asserts nothing.
@@ -81,11 +84,14 @@ def _bank(t_rel: float) -> float:
     return 0.0
 
 
-def fly(wind_ne, duration_s: float, rng: np.random.Generator):
-    """Fly the plant; return (samples, truth arrays at each IMU time)."""
+def fly(wind_ne, duration_s: float, rng: np.random.Generator,
+        turbulence: str | None = "moderate"):
+    """Fly the plant; return (samples, truth arrays at each IMU time). ``turbulence``: a
+    companiond.model.wind preset name, None: steady wind only."""
     airframe = load_airframe("aerosonde")
-    effects = (Effect("wind", params={"wn": wind_ne[0], "we": wind_ne[1], "wd": 0.0}),
-               Effect("turbulence", params={"sigma": TURBULENCE_SIGMA_W["moderate"]}))
+    effects = (Effect("wind", params={"wn": wind_ne[0], "we": wind_ne[1], "wd": 0.0}),)
+    if turbulence is not None:
+        effects += (Effect("turbulence", params={"sigma": TURBULENCE_SIGMA_W[turbulence]}),)
     trim = trim_straight_level(airframe, VA_C, altitude_m=ALT_M, effects=effects)
     plant_rng, sensor_rng = rng.spawn(2)
     plant = Plant(airframe, trim.x13, effects, plant_rng, DT_S, delta0_cmd=trim.delta_cmd)
@@ -148,10 +154,10 @@ def bridge_matched_params(config: SensorConfig | None = None, gust_sigma: float 
     ``companiond.estimation.synthetic.matched_params`` is to the synthetic flights'.
 
     IMU densities: per-internal-sample sigma over ``sqrt(internal_rate_hz)`` (the delivered
-    samples are averages); GPS position: white and Gauss-Markov drift together (the drift
-    is correlated over 60 s: not white); the autopilot heading: the AHRS angle noise (its
-    yaw is truth plus that); Dryden moderate at 100 m (``sigma_u``, ``L_u``). Margins as
-    the synthetic one's for the baro, pitot and sideslip.
+    samples are averages); GPS position: the white part as the white noise, the
+    Gauss-Markov drift as the drift states (its sigma and time constant); the autopilot
+    heading: the AHRS angle noise (its yaw is truth plus that); Dryden moderate at 100 m
+    (``sigma_u``, ``L_u``). Margins as the synthetic one's for the baro, pitot and sideslip.
     """
     config = config or SensorConfig()
     imu, gps = config.imu, config.gps
@@ -160,8 +166,11 @@ def bridge_matched_params(config: SensorConfig | None = None, gust_sigma: float 
         accel_noise=imu.accel_noise_m_s2 / math.sqrt(imu.internal_rate_hz),
         gyro_bias_walk=imu.gyro_bias_walk_rad_s_sqrt_s,
         accel_bias_walk=imu.accel_bias_walk_m_s2_sqrt_s,
-        gps_position_noise=math.hypot(gps.horizontal_drift_m, gps.horizontal_noise_m),
-        gps_altitude_noise=math.hypot(gps.vertical_drift_m, gps.vertical_noise_m),
+        gps_position_noise=gps.horizontal_noise_m, gps_altitude_noise=gps.vertical_noise_m,
+        gps_position_white_noise=gps.horizontal_noise_m,
+        gps_altitude_white_noise=gps.vertical_noise_m,
+        gps_drift_sigma_ne=gps.horizontal_drift_m, gps_drift_sigma_d=gps.vertical_drift_m,
+        gps_drift_time_s=gps.drift_time_s,
         gps_velocity_noise=gps.velocity_noise_m_s, gps_velocity_accel_scale_s=0.0,
         gps_position_accel_scale_s2=0.0, baro_noise=0.5, airspeed_noise=0.5,
         heading_noise=config.attitude.angle_noise_rad, sideslip_noise=0.5, wind_walk=0.05,
@@ -202,9 +211,7 @@ def run(samples, truth, params: EkfParams) -> dict:
     Pb = P9[sel]
     nees = np.einsum("ki,ki->k", err, np.linalg.solve(Pb, err[..., None])[..., 0])
     lo, hi = chi2.ppf(0.025, 9), chi2.ppf(0.975, 9)
-    # velocity and attitude alone (6 dof): the bridge's GPS position error is a 60 s
-    # Gauss-Markov drift (0.5 m horizontal, 1 m vertical) that the filter, anchored to the
-    # GPS and fusing it as white noise, cannot know: the position NEES measures that
+    # velocity and attitude alone (6 dof): free of the GPS drift's few realisations
     e6 = err[:, 3:9]
     nees6 = np.einsum("ki,ki->k", e6, np.linalg.solve(Pb[:, 3:9, 3:9], e6[..., None])[..., 0])
     inside6 = float(np.mean((nees6 >= chi2.ppf(0.025, 6)) & (nees6 <= chi2.ppf(0.975, 6))))

@@ -166,6 +166,7 @@ def _random_flight_state(rng):
     x[18] = rng.uniform(0.8, 1.2)
     x[19] = rng.normal(0.0, 5.0)
     x[20:22] = rng.normal(0.0, 2.0, 2)
+    x[22:25] = rng.normal(0.0, 1.0, 3)
     return x
 
 
@@ -173,14 +174,14 @@ def _random_flight_state(rng):
 @given(seed=st.integers(0, 2**32 - 1))
 def test_measurement_jacobians_match_finite_differences_over_the_error_state(seed):
     """Every ``H`` is the derivative of its ``h`` along the error state as :func:`ekf.inject`
-    applies it (attitude error a rotation in NED): central differences, all 21 columns."""
+    applies it (attitude error a rotation in NED): central differences, all columns."""
     x = _random_flight_state(np.random.default_rng(seed))
     models = {
         "airspeed": ekf.h_airspeed,
         "sideslip": ekf.h_sideslip,
         "heading": ekf.h_heading,
         "baro": lambda x: (x[2] + x[19], ekf._H_BARO),
-        "gps_position": lambda x: (x[0:3], ekf._H_POS),
+        "gps_position": ekf.h_gps_position,
         "gps_velocity": lambda x: (x[3:5], ekf._H_VEL2),
     }
     eps = 1e-6
@@ -346,6 +347,64 @@ def test_persistent_gps_rejection_resets_to_gps(short_flight):
     assert state.counts["gps:reset"] == 1
     assert state.counts["gps_position:nis"] >= 20
     assert state.health is Health.OK
+    # the reset starts the GPS drift afresh: the position error is the drift's and the
+    # white noise's, their sum known to the white part (position-drift covariance -sigma^2)
+    from companiond.estimation.estimator import _gps_reset
+
+    fix = next(s for s in reversed(short_flight.samples) if isinstance(s, GpsFix))
+    state = dataclasses.replace(state, x=state.x.copy(), gps_reset_s=-math.inf)
+    state.x[22:25] = [0.4, -0.3, 1.1]
+    reset = _gps_reset(state, fix, np.array([5.0, 6.0, -7.0]), None, PARAMS)
+    np.testing.assert_array_equal(reset.x[22:25], 0.0)
+    drift = np.array([PARAMS.gps_drift_sigma_ne] * 2 + [PARAMS.gps_drift_sigma_d]) ** 2
+    np.testing.assert_allclose(np.diagonal(reset.P)[21:24], drift)
+    np.testing.assert_allclose(np.diagonal(reset.P[0:3, 21:24]), -drift)
+    assert np.all(np.linalg.eigvalsh(reset.P) > 0.0)
+
+
+def test_gps_drift_states_are_gauss_markov_and_enter_only_the_gps_position():
+    """The drift states (x[22:25], dx[21:24]): decay exp(-dt / tau), process noise
+    sigma^2 (1 - decay^2) (stationary), measured by the GPS position only."""
+    params = EkfParams(gps_drift_sigma_ne=0.5, gps_drift_sigma_d=1.0, gps_drift_time_s=60.0)
+    x = _level_state()
+    x[22:25] = [0.3, -0.2, 0.8]
+    dt = 0.02
+    decay = math.exp(-dt / 60.0)
+    P = np.diag(np.r_[np.full(21, 0.01), 0.25, 0.25, 1.0])
+    x2, P2 = ekf.predict(x, P, [0.0, 0.0, -params.gravity], np.zeros(3), dt, params)
+    np.testing.assert_allclose(x2[22:25], decay * x[22:25])
+    np.testing.assert_allclose(np.diagonal(P2)[21:24], [0.25, 0.25, 1.0], rtol=1e-12)  # stationary
+    assert np.all(P2[21:24, :21] == 0.0)  # no dynamics couple them to the rest
+    # measurements: only the GPS position sees them
+    for H in (ekf._H_BARO, ekf._H_VEL2, ekf.h_airspeed(x)[1], ekf.h_sideslip(x)[1],
+              ekf.h_heading(x)[1]):
+        assert np.all(H[:, 21:24] == 0.0)
+    h, H = ekf.h_gps_position(x)
+    np.testing.assert_allclose(h, x[0:3] + x[22:25])
+    # a fix's innovation is split between position and drift by their variances
+    x3, P3, inn = ekf.update_gps_position(x, P, x[0:3] + x[22:25] + [1.0, 0.0, 0.0], 0.1, 0.2,
+                                          1e9)
+    assert inn.accepted
+    dp, db = x3[0] - x[0], x3[22] - x[22]
+    assert dp > 0.0 and db > 0.0 and db > dp  # the drift is the more uncertain of the two
+    assert P3[0, 21] < 0.0  # their sum is what the fix knows
+
+
+def test_gps_white_part_is_the_total_less_the_drift():
+    from companiond.estimation.estimator import _gps_white_sigmas
+
+    fix = GpsFix(0.0, 0.0, 3, 47.0, 8.0, 500.0, None, None, 20.0, 0.0, 12, 0.51, 1.02, 0.07)
+    p = EkfParams(gps_drift_sigma_ne=0.5, gps_drift_sigma_d=1.0, gps_position_white_noise=0.05,
+                  gps_altitude_white_noise=0.05)
+    ne, d = _gps_white_sigmas(fix, p)
+    assert ne == pytest.approx(math.sqrt(1.0 - 0.25), rel=1e-9)  # floor 1.0 m total
+    assert d == pytest.approx(math.sqrt(4.0 - 1.0), rel=1e-9)  # floor 2.0 m total
+    p = dataclasses.replace(p, gps_position_noise=0.1, gps_altitude_noise=0.1)
+    ne, d = _gps_white_sigmas(fix, p)  # the receiver's accuracies
+    assert ne == pytest.approx(math.sqrt(0.51**2 - 0.25)) and d == pytest.approx(
+        math.sqrt(1.02**2 - 1.0))
+    p = dataclasses.replace(p, gps_drift_sigma_ne=2.0, gps_drift_sigma_d=2.0)
+    assert _gps_white_sigmas(fix, p) == (0.05, 0.05)  # never below the white floors
 
 
 def test_initialises_from_the_accelerometer_without_an_autopilot_attitude(short_flight):

@@ -2,13 +2,14 @@
 
 Theory of operation
 -------------------
-An error-state (multiplicative) extended Kalman filter. The *nominal* state ``x`` (22
+An error-state (multiplicative) extended Kalman filter. The *nominal* state ``x`` (25
 numbers) is integrated with the full nonlinear strapdown equations; the filter's
-covariance ``P`` (21 x 21) describes the small *error* ``dx`` of that nominal state::
+covariance ``P`` (24 x 24) describes the small *error* ``dx`` of that nominal state::
 
-    x  = [p_ned(3), v_ned(3), q(4), b_g(3), b_a(3), wind_ne(2), k_as(1), b_baro(1), gust_b(2)]
+    x  = [p_ned(3), v_ned(3), q(4), b_g(3), b_a(3), wind_ne(2), k_as(1), b_baro(1), gust_b(2),
+          b_gps(3)]
     dx = [dp(3),    dv(3),    dth(3), db_g(3), db_a(3), dwind(2), dk_as(1), db_baro(1),
-          dgust(2)]
+          dgust(2), db_gps(3)]
 
 ``q`` is the scalar-first body->NED quaternion (companiond.model.frames); ``dth`` is the
 attitude error as a small rotation expressed in NED (``R_true = (I + [dth]x) R``), so the
@@ -19,14 +20,25 @@ body x and y axes (below), so the air mass the aircraft is in moves at
 ``[wind_ne, 0] + R [gust_b, 0]`` over ground; ``k_as`` the
 pitot scale: measured over true airspeed (SITL reads 0.938, a mis-set ARSPD_RATIO reads
 anything), ``b_baro`` the offset of the barometric down position from the true one [m]
-(weather, temperature: a slow walk, so GPS altitude anchors it and the baro smooths it).
+(weather, temperature: a slow walk, so GPS altitude anchors it and the baro smooths it),
+``b_gps`` the GPS receiver's slow position error (NED, below; appended last, so the
+earlier indices are those of the 22-state filter before it).
 
 Predict (per IMU sample, Sola 2017 eq. 260-269; Groves 2013 eq. 14.63)::
 
     omega = gyro - b_g ;  f = accel - b_a           (body)
-    p += v dt + 1/2 a dt^2 ;  v += a dt ;  a = R f + g
+    p += v dt + 1/2 a dt^2 ;  v += a dt ;  a = R (I + [omega dt / 2]x) f + g
     q  = q (x) exp(omega dt)
     F  = I + A dt,  A[dv,dth] = -[R f]x, A[dv,db_a] = -R, A[dth,db_g] = -R, A[dp,dv] = I
+
+The specific force is rotated into NED at the interval's *middle* attitude (the body turns
+by ``omega dt`` during it; Savage 1998, "Strapdown inertial navigation integration
+algorithm design", the first-order rotation term of the velocity update, without the
+sculling term). Rotated at the start attitude instead, a turn at rate ``omega`` makes a
+velocity error ``omega x f dt / 2`` per interval, a steady acceleration of ``|omega| g dt / 2``
+(0.025 m/s^2 in a 30 deg banked turn at a 50 Hz IMU) that the filter explains as a tilt of
+2.5 mrad: on the sim bridge, the tilt's e^2/P was 1.6-2.1 with it and 0.8-1.1 without (same
+flights, matched noise), the velocity and attitude NEES 82.8 -> 95.5% on its worst flight.
 
 The specific force between samples: the IMU samples ``f`` at instants and the velocity
 integrates it through the chord of consecutive samples (the trapezoid; estimator.py). In
@@ -84,6 +96,27 @@ innovations stay below their predicted variance and R never inflates (measured, 
 other options, in docs/estimation.md, "Tuning"). ``gust_sigma`` is a turbulence preset
 (Dryden light 1.06, moderate 2.12 m/s), not estimated.
 
+GPS position drift: a receiver's position error is mostly *slow* (ionosphere,
+troposphere, multipath, satellite geometry changing over minutes), with little white
+noise per fix. Fused as white, a fix stream of 5 Hz would average it down in ``P`` but not
+in the error: a filter anchored to the GPS becomes overconfident in its position (the sim
+bridge, a 60 s Gauss-Markov drift of 0.5 m / 1 m: down position e^2/P 7-48). So the drift
+is a state per NED axis, a first-order Gauss-Markov process (Groves 2013 sec. 3.2.4 for
+the discrete form; Brown & Hwang, *Introduction to Random Signals and Applied Kalman
+Filtering*, 4th ed., 2012, for GPS position errors so modelled in GPS/INS filters)::
+
+    b_gps' = exp(-dt / tau_gps) b_gps + w,  E[w^2] = sigma_drift^2 (1 - exp(-2 dt / tau_gps))
+
+(``gps_drift_sigma_ne``, ``gps_drift_sigma_d``, ``gps_drift_time_s``). It enters only the
+GPS position, ``z = p_ned + b_gps + n``, ``n`` the white part (the receiver's accuracy
+less the drift, :func:`companiond.estimation.estimator._gps_white_sigmas`); no dynamics
+couple it to the other states, so the fix's innovation splits between position and drift
+by their covariances, and the baro (which sees the position, not the drift), the velocity
+integration and the drift's mean reversion separate them. Cost: 3 more error states (24:
+the predict's ``F P F'`` on 24 x 24, measured in bench_ekf.py). Schmidt "consider" states
+were the alternative; they save the drift's own update but not the covariance
+propagation, which is the cost here.
+
 Update (per measurement): ``h(x)`` and its Jacobian ``H`` over the error state; the
 covariance algebra (gain, Joseph-form covariance) is filterpy's
 (:func:`filterpy.kalman.update`, called on the error state ``dx = 0``), then ``dx`` is
@@ -118,9 +151,11 @@ __all__ = [
     "STATE_NAMES",
     "Innovation",
     "air_velocity_ned",
+    "gps_drift_decay",
     "gust_decay",
     "gust_ned",
     "h_airspeed",
+    "h_gps_position",
     "h_heading",
     "h_sideslip",
     "inject",
@@ -139,15 +174,15 @@ __all__ = [
 STATE_NAMES = (
     "p_n", "p_e", "p_d", "v_n", "v_e", "v_d", "q0", "q1", "q2", "q3",
     "bg_x", "bg_y", "bg_z", "ba_x", "ba_y", "ba_z", "wind_n", "wind_e", "k_as", "b_baro",
-    "gust_u", "gust_v",
+    "gust_u", "gust_v", "bgps_n", "bgps_e", "bgps_d",
 )
 ERROR_NAMES = (
     "dp_n", "dp_e", "dp_d", "dv_n", "dv_e", "dv_d", "dth_n", "dth_e", "dth_d",
     "dbg_x", "dbg_y", "dbg_z", "dba_x", "dba_y", "dba_z", "dwind_n", "dwind_e", "dk_as",
-    "db_baro", "dgust_u", "dgust_v",
+    "db_baro", "dgust_u", "dgust_v", "dbgps_n", "dbgps_e", "dbgps_d",
 )
-DIM_STATE = 22
-DIM_ERROR = 21
+DIM_STATE = 25
+DIM_ERROR = 24
 
 # nominal-state slices
 P_ = slice(0, 3)
@@ -159,6 +194,7 @@ W_ = slice(16, 18)
 K_ = 18
 B_ = 19
 G_ = slice(20, 22)
+GP_ = slice(22, 25)
 # error-state slices
 DP = slice(0, 3)
 DV = slice(3, 6)
@@ -169,6 +205,7 @@ DW = slice(15, 17)
 DK = 17
 DB = 18
 DG = slice(19, 21)
+DGP = slice(21, 24)
 
 _ZERO_DX = np.zeros(DIM_ERROR)
 
@@ -259,9 +296,16 @@ def gust_decay(x: np.ndarray, dt: float, params, R: np.ndarray | None = None) ->
     return math.exp(-dt * va / params.gust_length_m)
 
 
-def _transition(R: np.ndarray, f_ned: np.ndarray, dt: float, decay: float = 1.0) -> np.ndarray:
+def gps_drift_decay(dt: float, params) -> float:
+    """Gauss-Markov decay ``exp(-dt / gps_drift_time_s)`` of the GPS position drift [-]."""
+    return math.exp(-dt / params.gps_drift_time_s)
+
+
+def _transition(R: np.ndarray, f_ned: np.ndarray, dt: float, decay: float = 1.0,
+                gps_decay: float = 1.0) -> np.ndarray:
     F = np.eye(DIM_ERROR)
     F[19, 19] = F[20, 20] = decay  # dgust' = -dgust / tau (body axes: no rotation term)
+    F[21, 21] = F[22, 22] = F[23, 23] = gps_decay  # dbgps' = -dbgps / tau_gps
     F[0, 3] = F[1, 4] = F[2, 5] = dt  # dp' = dv
     F[DV, DTH] = -_skew(f_ned) * dt  # dv' = -[R f]x dth - R db_a
     F[DV, DBA] = -R * dt
@@ -271,10 +315,11 @@ def _transition(R: np.ndarray, f_ned: np.ndarray, dt: float, decay: float = 1.0)
 
 def transition_matrix(x: np.ndarray, accel_b, dt: float, params=None) -> np.ndarray:
     """Error-state transition ``F = I + A dt`` over one IMU interval (module docstring);
-    with ``params`` the gust's decay, without it none."""
+    with ``params`` the gust's and the GPS drift's decay, without them none."""
     R = _R_ned_b(x[Q_])
     decay = 1.0 if params is None else gust_decay(x, dt, params)
-    return _transition(R, R @ (np.asarray(accel_b, float) - x[BA_]), dt, decay)
+    gps_decay = 1.0 if params is None else gps_drift_decay(dt, params)
+    return _transition(R, R @ (np.asarray(accel_b, float) - x[BA_]), dt, decay, gps_decay)
 
 
 def process_noise(dt: float, params, decay: float | None = None,
@@ -285,7 +330,8 @@ def process_noise(dt: float, params, decay: float | None = None,
     density as in body axes (``R s^2 I R' = s^2 I``). The gust's is exact for its
     Gauss-Markov process, ``sigma^2 (1 - decay^2)`` (``decay`` from :func:`gust_decay`,
     None: at the minimum flight speed; ``gust_sigma`` [m/s] the turbulence intensity,
-    None: ``params.gust_sigma``).
+    None: ``params.gust_sigma``); the GPS drift's likewise, ``sigma_drift^2 (1 - decay^2)``
+    per axis (``gps_drift_sigma_ne``, ``_d``, ``gps_drift_time_s``).
     """
     if gust_sigma is None:
         gust_sigma = params.gust_sigma
@@ -293,6 +339,10 @@ def process_noise(dt: float, params, decay: float | None = None,
         decay = math.exp(-dt * params.min_flight_speed_m_s / params.gust_length_m)
     q = _noise_densities(params) * dt
     q[DG] = gust_sigma**2 * (1.0 - decay * decay)
+    gps_decay = gps_drift_decay(dt, params)
+    keep = 1.0 - gps_decay * gps_decay
+    q[21] = q[22] = params.gps_drift_sigma_ne**2 * keep
+    q[23] = params.gps_drift_sigma_d**2 * keep
     return np.diag(q)
 
 
@@ -300,7 +350,8 @@ _densities_of: tuple = (None, None)  # (params, its squared densities): the last
 
 
 def _noise_densities(params) -> np.ndarray:
-    """Squared process-noise densities per error state (the gust's 0) [units^2/s], computed
+    """Squared process-noise densities per error state (the gust's and GPS drift's 0,
+    :func:`process_noise` adds their exact discrete terms) [units^2/s], computed
     once per ``params`` object (it is frozen; the predict asks for it at the IMU rate)."""
     global _densities_of
     cached, q = _densities_of
@@ -347,7 +398,7 @@ def predict(x: np.ndarray, P: np.ndarray, accel_b, gyro_b, dt: float, params,
     # The nominal state in Python floats: on 3-vectors numpy's per-call overhead is most of
     # the cost (this runs at the IMU rate; bench_ekf.py)
     (pn, pe, pd, vn, ve, vd, e0, e1, e2, e3, bgx, bgy, bgz, bax, bay, baz,
-     wn, we, _, _, gu, gv) = x.tolist()
+     wn, we, _, _, gu, gv, gpn, gpe, gpd) = x.tolist()
     ax, ay, az = accel_b.tolist() if isinstance(accel_b, np.ndarray) else map(float, accel_b)
     wx, wy, wz = gyro_b.tolist() if isinstance(gyro_b, np.ndarray) else map(float, gyro_b)
     # R = R_ned_b(q) (B&M eq. B.6, as _R_ned_b)
@@ -361,6 +412,13 @@ def predict(x: np.ndarray, P: np.ndarray, accel_b, gyro_b, dt: float, params,
     r21 = 2.0 * (e2 * e3 + e1 * e0)
     r22 = e0 * e0 - e1 * e1 - e2 * e2 + e3 * e3
     fx, fy, fz = ax - bax, ay - bay, az - baz  # f = accel - b_a (body)
+    # the body turns by th = (gyro - b_g) dt during the interval: the specific force is
+    # rotated into NED at the interval's middle attitude, R (I + [th/2]x) f (second order,
+    # as the trapezoid; without it a turn's rate w makes a velocity error w x f dt / 2 per
+    # interval, a steady acceleration the filter took for a tilt: module docstring)
+    tx, ty, tz = (wx - bgx) * dt, (wy - bgy) * dt, (wz - bgz) * dt
+    fx, fy, fz = (fx + 0.5 * (ty * fz - tz * fy), fy + 0.5 * (tz * fx - tx * fz),
+                  fz + 0.5 * (tx * fy - ty * fx))
     fn = r00 * fx + r01 * fy + r02 * fz  # R f (NED)
     fe = r10 * fx + r11 * fy + r12 * fz
     fd = r20 * fx + r21 * fy + r22 * fz
@@ -376,7 +434,6 @@ def predict(x: np.ndarray, P: np.ndarray, accel_b, gyro_b, dt: float, params,
     x_new[0:6] = (pn + vn * dt + h * an, pe + ve * dt + h * ae, pd + vd * dt + h * ad,
                   vn + an * dt, ve + ae * dt, vd + ad * dt)  # p' = v, v' = R f + g
     # q' = q (x) exp((gyro - b_g) dt)  (w/2 kinematics; _quat_exp, _quat_mul, _normalised)
-    tx, ty, tz = (wx - bgx) * dt, (wy - bgy) * dt, (wz - bgz) * dt
     angle = math.sqrt(tx * tx + ty * ty + tz * tz)
     if angle < 1e-9:
         b0, b1, b2, b3 = 1.0, 0.5 * tx, 0.5 * ty, 0.5 * tz
@@ -393,9 +450,11 @@ def predict(x: np.ndarray, P: np.ndarray, accel_b, gyro_b, dt: float, params,
     x_new[6:10] = (q0 / norm, q1 / norm, q2 / norm, q3 / norm)
     x_new[20] = decay * gu  # gust' = -gust / tau
     x_new[21] = decay * gv
+    gps_decay = gps_drift_decay(dt, params)
+    x_new[22:25] = (gps_decay * gpn, gps_decay * gpe, gps_decay * gpd)  # bgps' = -bgps / tau
 
     R = np.array([[r00, r01, r02], [r10, r11, r12], [r20, r21, r22]])
-    F = _transition(R, np.array([fn, fe, fd]), dt, decay)
+    F = _transition(R, np.array([fn, fe, fd]), dt, decay, gps_decay)
     Q = process_noise(dt, params, decay, gust_sigma)
     if accel_step_b is not None:  # the specific force between samples (module docstring)
         sx, sy, sz = (accel_step_b.tolist() if isinstance(accel_step_b, np.ndarray)
@@ -426,6 +485,7 @@ def inject(x: np.ndarray, dx: np.ndarray) -> np.ndarray:
     x_new[K_] += dx[DK]
     x_new[B_] += dx[DB]
     x_new[G_] += dx[DG]
+    x_new[GP_] += dx[DGP]
     return x_new
 
 
@@ -459,22 +519,31 @@ def update(x, P, y, H, R, gate: float, sensor: str = ""):
 
 _H_POS = np.zeros((3, DIM_ERROR))
 _H_POS[:, DP] = np.eye(3)
+_H_POS[:, DGP] = np.eye(3)  # z = p + b_gps + white
 _H_VEL2 = np.zeros((2, DIM_ERROR))
 _H_VEL2[0, 3] = _H_VEL2[1, 4] = 1.0
 _H_BARO = np.zeros((1, DIM_ERROR))
 _H_BARO[0, 2] = _H_BARO[0, DB] = 1.0
 
 
+def h_gps_position(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """GPS position ``p_ned + b_gps`` [m] (the true position plus the receiver's drift) and
+    its Jacobian (3, DIM_ERROR)."""
+    return x[P_] + x[GP_], _H_POS
+
+
 def update_gps_position(x, P, p_ned_meas, sigma_ne: float, sigma_d: float, gate: float,
                         p_ned_then=None):
-    """GPS position fix ``z = p_ned(t - delay)`` [m].
+    """GPS position fix ``z = p_ned(t - delay) + b_gps + n`` [m].
 
     ``p_ned_then`` is the nominal position at the fix's time of validity (from the
     delayed-state history); the correction is applied to the current state, with the
-    current covariance (the error is nearly constant over the short delay).
+    current covariance (the error is nearly constant over the short delay). ``b_gps`` is the
+    receiver's slow drift (a state, module docstring), ``sigma_ne``, ``sigma_d`` [m] the
+    white part ``n`` only.
     """
     expected = x[P_] if p_ned_then is None else p_ned_then
-    y = np.asarray(p_ned_meas, float) - expected
+    y = np.asarray(p_ned_meas, float) - expected - x[GP_]
     R = np.diag([sigma_ne**2, sigma_ne**2, sigma_d**2])
     return update(x, P, y, _H_POS, R, gate, "gps_position")
 

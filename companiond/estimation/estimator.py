@@ -334,6 +334,8 @@ def _initialise(state: EstimatorState, fix: GpsFix, params: EkfParams) -> Estima
     sig[17] = params.init_airspeed_scale_sigma
     sig[18] = params.init_baro_bias_sigma
     sig[19:21] = params.gust_sigma
+    sig[21:23] = params.gps_drift_sigma_ne  # GPS drift: stationary, zero mean
+    sig[23] = params.gps_drift_sigma_d
     P = np.diag(sig**2)
     n_hist = max(2, math.ceil(params.history_s * 500))  # enough rows for 500 Hz
     history = np.empty((n_hist, _HISTORY_COLUMNS))
@@ -536,10 +538,9 @@ def _gps_step(state: EstimatorState, fix: GpsFix, params: EkfParams) -> Estimato
                           state.ref_lat_deg, state.ref_lon_deg, state.ref_alt_m)
     p_then, v_then = _history_lookup(state.history, fix.time_s - params.gps_delay_s)
     a_h = _horizontal_accel(state)
-    sigma_ne = math.hypot(max(params.gps_position_noise, fix.h_acc_m or 0.0),
-                          params.gps_position_accel_scale_s2 * a_h)
-    sigma_d = max(params.gps_altitude_noise, fix.v_acc_m or 0.0)
-    x, P, inn = ekf.update_gps_position(state.x, state.P, z, sigma_ne, sigma_d,
+    white_ne, white_d = _gps_white_sigmas(fix, params)
+    sigma_ne = math.hypot(white_ne, params.gps_position_accel_scale_s2 * a_h)
+    x, P, inn = ekf.update_gps_position(state.x, state.P, z, sigma_ne, white_d,
                                         chi2_gate(params.gps_position_gate, 3), p_then)
     v_meas = None
     if (fix.ground_speed_m_s is not None and fix.course_rad is not None
@@ -568,6 +569,18 @@ def _gps_step(state: EstimatorState, fix: GpsFix, params: EkfParams) -> Estimato
     return state
 
 
+def _gps_white_sigmas(fix: GpsFix, params: EkfParams) -> tuple[float, float]:
+    """The white part of a fix's position error [m] (horizontal per axis, vertical): the
+    receiver's total accuracy (``h_acc``, ``v_acc``, floored by ``gps_position_noise``,
+    ``gps_altitude_noise``) less the drift the GPS-drift states carry, at least the white
+    floors (params.py)."""
+    total_ne = max(params.gps_position_noise, fix.h_acc_m or 0.0)
+    total_d = max(params.gps_altitude_noise, fix.v_acc_m or 0.0)
+    ne = math.sqrt(max(total_ne**2 - params.gps_drift_sigma_ne**2, 0.0))
+    d = math.sqrt(max(total_d**2 - params.gps_drift_sigma_d**2, 0.0))
+    return max(ne, params.gps_position_white_noise), max(d, params.gps_altitude_white_noise)
+
+
 def _horizontal_accel(state: EstimatorState) -> float:
     """Magnitude of the horizontal acceleration [m/s^2] at the last IMU sample: the
     horizontal part of ``R (f - b_a)`` (gravity is vertical)."""
@@ -588,13 +601,21 @@ def _gps_reset(state, fix, z, v_meas, params) -> EstimatorState:
     x[0:3] = z + x[3:6] * params.gps_delay_s
     if v_meas is not None:
         x[3:5] = v_meas
+    x[22:25] = 0.0  # the GPS drift: back to its zero mean, the fix's error is all in it
     P = state.P.copy()
     P[0:6, :] = 0.0
     P[:, 0:6] = 0.0
-    sig_ne = max(params.gps_position_noise, fix.h_acc_m or 0.0)
-    sig_d = max(params.gps_altitude_noise, fix.v_acc_m or 0.0)
-    P[0, 0] = P[1, 1] = sig_ne**2
-    P[2, 2] = sig_d**2
+    P[21:24, :] = 0.0
+    P[:, 21:24] = 0.0
+    # z = p + b + n with p := z, b := 0: the position error is -(b + n), the drift's b;
+    # their sum is known to the white n
+    white_ne, white_d = _gps_white_sigmas(fix, params)
+    drift_var = np.array([params.gps_drift_sigma_ne, params.gps_drift_sigma_ne,
+                          params.gps_drift_sigma_d]) ** 2
+    i, j = np.arange(3), np.arange(21, 24)
+    P[i, i] = drift_var + np.array([white_ne, white_ne, white_d]) ** 2
+    P[j, j] = drift_var
+    P[i, j] = P[j, i] = -drift_var
     P[3, 3] = P[4, 4] = max(params.gps_velocity_noise, 1.0) ** 2
     P[5, 5] = state.P[5, 5]
     history = state.history.copy()

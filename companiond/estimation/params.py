@@ -74,6 +74,17 @@ class EkfParams:
     # --- measurement noise (1 sigma) ---
     gps_position_noise: float = 1.0  # horizontal, floor under the receiver's h_acc [m]
     gps_altitude_noise: float = 2.0  # vertical, floor under v_acc [m]
+    # GPS position error = a slow drift (first-order Gauss-Markov states, the ekf docstring)
+    # + white noise. The per-fix total above (or h_acc / v_acc) is split: the drift's sigma
+    # is a state, the rest, sqrt(total^2 - drift^2) but at least the white floor, is fused
+    # as white. Defaults: the u-blox M8 class model of sim_bridge/sensors.py (0.5 m / 1.0 m,
+    # 60 s) scaled to the totals above (half their variance correlated); a white-noise GPS:
+    # a tiny sigma (1e-3 m; 0 would be a singular covariance)
+    gps_drift_sigma_ne: float = 0.7  # stationary std of the horizontal drift per axis [m]
+    gps_drift_sigma_d: float = 1.4  # stationary std of the vertical drift [m]
+    gps_drift_time_s: float = 60.0  # Gauss-Markov correlation time of the drift [s]
+    gps_position_white_noise: float = 0.3  # horizontal white part per fix, floor [m]
+    gps_altitude_white_noise: float = 0.5  # vertical white part per fix, floor [m]
     gps_velocity_noise: float = 0.3  # per horizontal axis, floor under vel_acc [m/s]
     # GPS noise grown by the manoeuvre acceleration |a_h|: sigma = hypot(noise, scale |a_h|)
     # (EKF3's gpsNEVelVarAccScale / gpsPosVarAccScale, 0.05): a GPS-to-IMU time error dt

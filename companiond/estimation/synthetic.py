@@ -91,7 +91,12 @@ def matched_params(case: FlightCase, rate_hz: float = 50.0, **changes) -> EkfPar
     filter models it exactly: gyro and accelerometer densities ``sigma / sqrt(rate_hz)``
     (per-sample sigma at the IMU rate), GPS noises, the heading's; the gust intensity
     ``gust_sigma_b[0]`` (~0 in steady wind); no manoeuvre growth of the GPS noise (it covers
-    a GPS-to-IMU timing error these flights do not have). With margins where the flight has
+    a GPS-to-IMU timing error these flights do not have); no GPS drift (these flights' GPS
+    error is white: the drift states as good as off, ``gps_drift_sigma_* = 1e-3`` m); bias
+    walks a floor a tenth of the defaults' (these flights' IMU biases are constant; the
+    defaults' walk inflated the tilt's variance in steady flight: NEES 83.8% inside, mean
+    6.7, once the specific force's rotation in the interval was integrated, ekf docstring).
+    With margins where the flight has
     what the filter does not model: baro 0.5 m (0.3 m white, the ISA datum), pitot 0.5 m/s
     (0.3 m/s white, the vertical gust's second-order part), sideslip 0.5 m/s (the true
     lateral air velocity, 0.2-0.6 m/s RMS and correlated: it is not white), wind walk 0.05.
@@ -101,6 +106,9 @@ def matched_params(case: FlightCase, rate_hz: float = 50.0, **changes) -> EkfPar
         gyro_noise=case.gyro_noise / math.sqrt(rate_hz),
         accel_noise=case.accel_noise / math.sqrt(rate_hz),
         gps_position_noise=case.gps_noise_ne, gps_altitude_noise=case.gps_noise_d,
+        gps_drift_sigma_ne=1e-3, gps_drift_sigma_d=1e-3, accel_bias_walk=2e-4,
+        gyro_bias_walk=1e-5,
+        gps_position_white_noise=case.gps_noise_ne, gps_altitude_white_noise=case.gps_noise_d,
         gps_velocity_noise=case.gps_vel_noise, gps_velocity_accel_scale_s=0.0,
         gps_position_accel_scale_s2=0.0, baro_noise=0.5, airspeed_noise=0.5,
         heading_noise=case.heading_noise, sideslip_noise=0.5, wind_walk=0.05,
