@@ -165,7 +165,7 @@ class NavEstimate:
     airspeed_m_s: float  # true airspeed |v_ned - wind - gust| [m/s]
     airspeed_scale: float  # pitot reading over true airspeed [-]
     baro_bias_m: float  # baro down-position offset [m]
-    P_diag: np.ndarray  # (21,) error-state variances (ekf.ERROR_NAMES)
+    P_diag: np.ndarray  # (ekf.DIM_ERROR,) error-state variances (ekf.ERROR_NAMES)
     #: (2,) turbulence, horizontal NED: the local air mass moves at wind_ne + gust_ne over
     #: ground [m/s] (the gust state is body-axis, ``gust_b``; this is its NED image)
     gust_ne: np.ndarray = field(default_factory=lambda: np.full(2, math.nan))
