@@ -11,12 +11,20 @@ Measures (wall clock, ``time.perf_counter``, best of ``--repeats``):
    GLOBAL_POSITION_INT at 25 Hz, VFR_HUD / WIND / SCALED_PRESSURE at 10 Hz, HEARTBEAT at
    1 Hz, SERVOn_* parameters) turned into signals by :func:`hal.recording.load_signals`.
    Target: >= 100x real time.
-3. Per-message latency on a live ``udpin`` link: a separate process sends HIGHRES_IMU at
+3. Decode cost of one ATTITUDE datagram, as the link's receive callback spends it
+   (``feed_messages`` + ``is_vehicle`` + ``samples``: datagram in, typed
+   :class:`~hal.samples.Attitude` out), through pymavlink's parser
+   (``MavlinkCodec(direct_decode=False)``, the old path) and through the direct decode
+   (the default), same run: hot (best of ``--repeats`` loops of 20 000) and cold (median
+   of 300 single decodes, each after 8 MiB of memory traffic has evicted the caches, as
+   between two telemetry datagrams in flight). Issue 7.
+4. Per-message latency on a live ``udpin`` link: a separate process sends HIGHRES_IMU at
    200 Hz whose ``time_usec`` is its CLOCK_MONOTONIC; the consumer reads the samples.
    Reported: socket readable (the transport callback, ``received_s``) -> sample delivered
    to the consumer, and sender's send -> delivered; p50 and p99.
 
 Run: ``python benchmarks/bench_hal.py [--repeats 3] [--hours 1] [--latency-n 2000]``
+(``--only-decode``: items 1 and 3 only)
 """
 
 from __future__ import annotations
@@ -50,7 +58,7 @@ def packets_of(tlog: Path) -> tuple[bytes, int]:
     return b"".join(parts), len(parts)
 
 
-def bench_decode(stream: bytes, count: int, repeats: int) -> tuple[float, float]:
+def bench_decode(stream: bytes, count: int, repeats: int) -> tuple[float, float, float]:
     chunks = [stream[k:k + 4096] for k in range(0, len(stream), 4096)]
 
     def raw():
@@ -61,23 +69,72 @@ def bench_decode(stream: bytes, count: int, repeats: int) -> tuple[float, float]
             n += len(mav.parse_buffer(c) or ())
         return n
 
-    def ours():
-        codec = MavlinkCodec()
+    def ours(direct: bool):
+        codec = MavlinkCodec(direct_decode=direct)
         n = 0
         for c in chunks:
             n += len(codec.feed(c, 0.0))
         assert codec.statistics().packets_received == count
         return n
 
-    best_raw = best_ours = 0.0
+    best_raw = best_ours = best_old = 0.0
     for _ in range(repeats):
         t0 = time.perf_counter()
         assert raw() == count
         best_raw = max(best_raw, count / (time.perf_counter() - t0))
         t0 = time.perf_counter()
-        ours()
+        ours(True)
         best_ours = max(best_ours, count / (time.perf_counter() - t0))
-    return best_raw, best_ours
+        t0 = time.perf_counter()
+        ours(False)
+        best_old = max(best_old, count / (time.perf_counter() - t0))
+    return best_raw, best_ours, best_old
+
+
+def _attitude_datagram() -> bytes:
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    return mavlink.MAVLink_attitude_message(123_456, 0.1, -0.2, 3.0, 0.01, 0.02, 0.03).pack(mav)
+
+
+def _decoder(direct: bool):
+    """The receive callback's decode of one datagram (hal.links.MavlinkLink._on_data)."""
+    codec = MavlinkCodec(vehicle_system=1, direct_decode=direct)
+
+    def decode(datagram: bytes, received_s: float = 0.0) -> list:
+        out = []
+        for m in codec.feed_messages(datagram):
+            if codec.is_vehicle(m):
+                out += codec.samples(m, received_s)
+        return out
+
+    return decode
+
+
+def bench_attitude_decode(repeats: int) -> dict[str, tuple[float, float]]:
+    """{"pymavlink" | "direct": (hot us, cold us)} per ATTITUDE datagram -> Attitude."""
+    datagram = _attitude_datagram()
+    decoders = {"pymavlink": _decoder(False), "direct": _decoder(True)}
+    for decode in decoders.values():
+        out = decode(datagram)
+        assert len(out) == 1 and type(out[0]).__name__ == "Attitude"
+    hot = {name: float("inf") for name in decoders}
+    n = 20_000
+    for _ in range(repeats):
+        for name, decode in decoders.items():
+            t0 = time.perf_counter_ns()
+            for _ in range(n):
+                decode(datagram)
+            hot[name] = min(hot[name], (time.perf_counter_ns() - t0) / n / 1e3)
+    evict_src = np.ones(2**20)  # 8 MiB: more than the last-level cache's share we get
+    evict_dst = np.empty_like(evict_src)
+    cold: dict[str, list[float]] = {name: [] for name in decoders}
+    for _ in range(300):
+        for name, decode in decoders.items():
+            np.copyto(evict_dst, evict_src)
+            t0 = time.perf_counter_ns()
+            decode(datagram)
+            cold[name].append((time.perf_counter_ns() - t0) / 1e3)
+    return {name: (hot[name], float(np.median(cold[name]))) for name in decoders}
 
 
 def synthesize_tlog(path: Path, hours: float) -> int:
@@ -178,14 +235,25 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--hours", type=float, default=1.0)
     ap.add_argument("--latency-n", type=int, default=2000)
+    ap.add_argument("--only-decode", action="store_true",
+                    help="the decode figures only (no hour-long tlog, no live link)")
     args = ap.parse_args()
 
     stream, count = packets_of(SITL)
-    raw, ours = bench_decode(stream, count, args.repeats)
+    raw, ours, old = bench_decode(stream, count, args.repeats)
     print(f"decode ({count} SITL packets, 4 KiB chunks): raw pymavlink parse_buffer "
           f"{raw:,.0f} msg/s; MavlinkCodec.feed {ours:,.0f} msg/s; ratio {ours / raw:.2f} "
-          f"(target >= 0.5)")
+          f"(target >= 0.5); through pymavlink only (direct_decode=False) {old:,.0f} msg/s")
 
+    att = bench_attitude_decode(args.repeats)
+    (old_hot, old_cold), (new_hot, new_cold) = att["pymavlink"], att["direct"]
+    print(f"ATTITUDE datagram -> Attitude sample (feed_messages + samples): pymavlink "
+          f"{old_hot:.2f} us hot, {old_cold:.1f} us cold; direct {new_hot:.2f} us hot, "
+          f"{new_cold:.1f} us cold; ratio old/new {old_hot / new_hot:.2f} hot, "
+          f"{old_cold / new_cold:.2f} cold")
+
+    if args.only_decode:
+        return
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "hour.tlog"
         t0 = time.perf_counter()

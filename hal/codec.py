@@ -9,6 +9,11 @@ to the last bit on what a field means:
   dialect, MAVLink 2) does the framing, CRC and signature checks through ``parse_buffer``
   with ``robust_parsing`` on, so garbage becomes counted ``BAD_DATA`` instead of an
   exception. Each decoded message becomes one :mod:`hal.samples` dataclass in SI units.
+  The hot telemetry (:data:`DIRECT_TYPES`: ATTITUDE, the IMUs, position, ...) is decoded
+  directly when a frame is plainly good (complete, unsigned, CRC right): one
+  precompiled ``struct`` unpack into the very pymavlink message object ``decode`` would
+  have built, for under half of pymavlink's cost (issue 7: the daemon's cycle waits on
+  it). Anything else, bad input above all, still goes through pymavlink.
 - :func:`split_tlog` and :func:`decode_frames` are the bulk path of a recording: the
   ``.tlog`` framing ``[u64 big-endian us][MAVLink packet]`` is walked once in Python with
   a CRC check per frame (fastcrc through pymavlink's own table of ``crc_extra``), then every
@@ -26,6 +31,7 @@ and mrad/s like SCALED_IMU; WIND.direction is where the wind comes *from*).
 from __future__ import annotations
 
 import math
+import operator
 import re
 import struct
 import time
@@ -66,6 +72,7 @@ except ImportError:  # pragma: no cover - fastcrc is in the venv
 
 __all__ = [
     "COMPANION_COMPONENT_ID",
+    "DIRECT_TYPES",
     "SCALES",
     "CodecStatistics",
     "MavlinkCodec",
@@ -151,7 +158,7 @@ def vehicle_time_s(msg) -> float | None:
 
 
 def _finite(*values: float) -> bool:
-    return all(math.isfinite(v) for v in values)
+    return all(map(math.isfinite, values))  # map: half the cost of a generator
 
 
 def _attitude(m, t, r):
@@ -329,6 +336,49 @@ def samples_from_message(msg, time_s: float, received_s: float) -> list[Sample]:
     return out
 
 
+# --- the direct decode of the hot telemetry --------------------------------------------
+
+#: Message types decoded straight from the wire (:meth:`MavlinkCodec.feed_messages`): the
+#: telemetry an ArduPlane link carries at 10-200 Hz that the daemon's cycle consumes
+#: (../shared/data/sitl/arduplane-guided-wind4: ATTITUDE, SCALED_IMU and SERVO_OUTPUT_RAW at
+#: 200 Hz, GLOBAL_POSITION_INT at 100 Hz, VFR_HUD / SCALED_PRESSURE / WIND /
+#: NAV_CONTROLLER_OUTPUT at 40 Hz; the real ALFA recordings add RAW_IMU / SCALED_IMU2 and
+#: GPS_RAW_INT). Every other message, and every frame that is not plainly good, goes through
+#: pymavlink.
+DIRECT_TYPES = ("ATTITUDE", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3", "RAW_IMU",
+                "HIGHRES_IMU", "GLOBAL_POSITION_INT", "GPS_RAW_INT", "VFR_HUD",
+                "SERVO_OUTPUT_RAW", "SCALED_PRESSURE", "WIND", "NAV_CONTROLLER_OUTPUT")
+
+
+@dataclass(frozen=True, slots=True)
+class _Direct:
+    """How to build one message type from its wire payload, as pymavlink's ``decode`` does."""
+
+    cls: type
+    msg_id: int
+    size: int  # full wire payload length (extensions included) [bytes]
+    unpack: Callable  # precompiled ``struct.Struct(wire format).unpack``
+    unpack_from: Callable
+    order: Callable | None  # wire order -> the constructor's (XML) order; None: the same
+    crc_extra: bytes
+
+
+def _direct(name: str) -> _Direct:
+    cls = mavlink_map[getattr(mavlink, f"MAVLINK_MSG_ID_{name}")]
+    if any(n != 1 for n in cls.lengths) or re.search(r"[sc]", cls.unpacker.format):
+        raise ValueError(f"{name} has arrays or strings: not a direct-decode type")
+    unpacker = struct.Struct(cls.unpacker.format)
+    orders = list(cls.orders)
+    order = None if orders == sorted(orders) else operator.itemgetter(*orders)
+    return _Direct(cls, cls.id, unpacker.size, unpacker.unpack, unpacker.unpack_from, order,
+                   bytes((cls.crc_extra,)))
+
+
+#: msg id -> how to decode it directly.
+_DIRECT: dict[int, _Direct] = {d.msg_id: d for d in map(_direct, DIRECT_TYPES)}
+_HEADER = mavlink.MAVLink_header
+
+
 # --- the streaming codec ----------------------------------------------------------------
 
 
@@ -368,12 +418,16 @@ class MavlinkCodec:
         the first autopilot HEARTBEAT (autopilot not MAV_AUTOPILOT_INVALID).
     signing_key : 32-byte MAVLink 2 secret key; outgoing packets are signed and, with
         ``reject_unsigned``, unsigned or wrongly signed packets are rejected and counted.
+    direct_decode : decode the good unsigned frames of :data:`DIRECT_TYPES` straight from
+        the bytes (the default; the same messages, samples and counts as pymavlink, in
+        under half the time); ``False`` sends every byte through pymavlink's parser. A keyed
+        link always uses pymavlink (its signature checks and counters).
     """
 
     def __init__(self, *, source_system: int = 1, source_component: int = COMPANION_COMPONENT_ID,
                  vehicle_system: int | None = None, clock: Callable[[], float] = time.monotonic,
                  signing_key: bytes | None = None, reject_unsigned: bool = True,
-                 link_id: int = 0) -> None:
+                 link_id: int = 0, direct_decode: bool = True) -> None:
         self.mav = mavlink.MAVLink(_NullFile(), srcSystem=source_system,
                                    srcComponent=source_component)
         self.mav.robust_parsing = True
@@ -383,6 +437,9 @@ class MavlinkCodec:
         self._last_time: dict[int, float] = {}
         self._expected_seq: dict[tuple[int, int, bool], int] = {}
         self._n = dict(bad_crc=0, garbage=0, unknown=0, sig=0, nonfinite=0, lost=0, v1=0, v2=0)
+        # all of decoding through pymavlink: asked to, or pymavlink told to ignore CRCs
+        # (MAV_IGNORE_CRC); a keyed link too (feed_messages: its signature checks, counters)
+        self._slow = bool(not direct_decode or mavlink.MAVLINK_IGNORE_CRC)
         if signing_key is not None:
             if len(signing_key) != 32:
                 raise ValueError("a MAVLink 2 signing key is 32 bytes")
@@ -420,7 +477,88 @@ class MavlinkCodec:
 
     # decoding ---------------------------------------------------------------------------
     def feed_messages(self, data: bytes) -> list:
-        """Good pymavlink messages in ``data`` (any system); bad ones are counted."""
+        """Good pymavlink messages in ``data`` (any system); bad ones are counted.
+
+        Frames of :data:`DIRECT_TYPES` that are plainly good (complete, unsigned, known
+        flags, right CRC) are decoded straight from the bytes into the same pymavlink
+        objects; everything else (garbage, bad CRC, signed or other messages, a frame
+        split across reads, a keyed link) goes through pymavlink's parser, so bad input
+        is counted exactly as it always was."""
+        mav = self.mav
+        if self._slow or mav.signing.secret_key is not None:  # keyed, however it got the key
+            return self._pymavlink(data)
+        good = []
+        n = len(data)
+        i = 0
+        pending = len(mav.buf) - mav.buf_index
+        if pending:  # the start of a frame from the last read: pymavlink finishes it
+            head = bytes(mav.buf[mav.buf_index:mav.buf_index + 3])
+            head += bytes(data[:3 - len(head)])
+            if len(head) < 3 or head[0] not in (0xFD, 0xFE):
+                return self._pymavlink(data)
+            i = (head[1] + (8 if head[0] == 0xFE else 25 if head[2] & 1 else 12)) - pending
+            if not 0 < i < n:  # still not complete (or not a frame pymavlink waits on)
+                return self._pymavlink(data)
+            good += self._pymavlink(data[:i])
+        direct = _DIRECT
+        while i < n:
+            magic = data[i]
+            if magic == 0xFD:
+                if i + 3 > n:
+                    break
+                end = i + data[i + 1] + (25 if data[i + 2] & 1 else 12)
+            elif magic == 0xFE:
+                if i + 3 > n:
+                    break
+                end = i + data[i + 1] + 8
+            else:
+                break  # garbage: pymavlink counts it and finds the next frame
+            if end > n:
+                break  # cut: pymavlink keeps it until the rest arrives
+            frame = data[i:end]
+            v1 = magic == 0xFE
+            if v1:
+                d = direct.get(frame[5])
+            else:
+                d = None if frame[2] else direct.get(frame[7] | frame[8] << 8 | frame[9] << 16)
+            if d is not None:
+                crc = frame[-2] | frame[-1] << 8
+                if _mcrf4xx(d.crc_extra, _mcrf4xx(frame[1:-2], 0xFFFF)) == crc:
+                    good.append(self._direct(d, bytearray(frame), v1, crc))
+                    i = end
+                    continue
+            good += self._pymavlink(frame)  # one whole frame: pymavlink's verdict on it
+            i = end
+        if i < n:
+            good += self._pymavlink(data[i:] if i else data)
+        return good
+
+    def _direct(self, d: _Direct, frame: bytearray, v1: bool, crc: int):
+        """The message of a good frame decoded directly, counted as pymavlink's parser and
+        :meth:`_pymavlink` count it."""
+        mav = self.mav
+        mav.total_bytes_received += len(frame)
+        mav.total_packets_received += 1
+        plen = frame[1]
+        if v1:
+            hlen, seq, system, component, compat = 6, frame[2], frame[3], frame[4], 0
+        else:
+            hlen, seq, system, component, compat = 10, frame[4], frame[5], frame[6], frame[3]
+        if plen >= d.size:
+            values = d.unpack_from(frame, hlen)
+        else:  # MAVLink 2 trailing-zero truncation, or a sender without the extensions
+            values = d.unpack(frame[hlen:hlen + plen] + bytes(d.size - plen))
+        m = d.cls(*(values if d.order is None else d.order(values)))
+        # what pymavlink's decode sets after the constructor
+        m._msgbuf = frame
+        m._payload = frame[6:-2]  # sic: pymavlink slices from 6 for MAVLink 1 and 2 alike
+        m._crc = crc
+        m._header = _HEADER(d.msg_id, 0, compat, plen, seq, system, component)
+        self._sequence(system, component, v1, seq)
+        return m
+
+    def _pymavlink(self, data) -> list:
+        """pymavlink's ``parse_buffer`` of ``data``, its bad data counted."""
         try:
             msgs = self.mav.parse_buffer(data) or []
         except Exception:
@@ -445,19 +583,24 @@ class MavlinkCodec:
                 n["unknown"] += 1
                 continue
             header = m.get_header()
-            v1 = m._msgbuf[0] == 0xFE
-            # a sender switching MAVLink version restarts its sequence (pymavlink's mavutil
-            # does on its first MAVLink 2 packet): not a loss
-            key = (header.srcSystem, header.srcComponent, v1)
-            expected = self._expected_seq.get(key)
-            if expected is None:
-                self._expected_seq.pop((header.srcSystem, header.srcComponent, not v1), None)
-            elif header.seq != expected:
-                n["lost"] += (header.seq - expected) % 256
-            self._expected_seq[key] = (header.seq + 1) % 256
-            n["v1" if v1 else "v2"] += 1
+            self._sequence(header.srcSystem, header.srcComponent, m._msgbuf[0] == 0xFE,
+                           header.seq)
             good.append(m)
         return good
+
+    def _sequence(self, system: int, component: int, v1: bool, seq: int) -> None:
+        """Count one good packet and the sequence-number gap before it."""
+        n = self._n
+        # a sender switching MAVLink version restarts its sequence (pymavlink's mavutil
+        # does on its first MAVLink 2 packet): not a loss
+        key = (system, component, v1)
+        expected = self._expected_seq.get(key)
+        if expected is None:
+            self._expected_seq.pop((system, component, not v1), None)
+        elif seq != expected:
+            n["lost"] += (seq - expected) % 256
+        self._expected_seq[key] = (seq + 1) % 256
+        n["v1" if v1 else "v2"] += 1
 
     def is_vehicle(self, msg) -> bool:
         """True for messages from the vehicle's system (learned from its heartbeat)."""

@@ -7,6 +7,8 @@ ArduPilot sends, decoded by our codec, must give the documented SI values.
 from __future__ import annotations
 
 import math
+import struct
+import time
 
 import numpy as np
 import pytest
@@ -15,7 +17,7 @@ from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companiond.model.constants import GRAVITY
-from hal.codec import MavlinkCodec, decode_frames, split_tlog
+from hal.codec import DIRECT_TYPES, MavlinkCodec, decode_frames, split_tlog
 from hal.samples import (
     Attitude,
     CommandAck,
@@ -285,3 +287,262 @@ def test_the_compass_of_imu_messages_is_a_magnetometer_sample_in_tesla():
     np.testing.assert_allclose(mags[1].mag_b, [0.2e-4, -0.1e-4, 0.45e-4], rtol=1e-6)
     assert mags[0].time_s == 1.0 and mags[1].time_s == pytest.approx(1.02)
     assert sum(isinstance(s, Imu) for s in out) == 3  # the IMU samples are all still there
+
+
+# --- the direct decode of the hot telemetry: identical to pymavlink's ------------------------
+
+
+_DOUBLE = struct.Struct("<d").pack
+
+
+def _comparable(value):
+    """A value for an exact ==: its type, floats by their bit pattern (NaN equals the same
+    NaN, -0.0 is not 0.0), containers element-wise."""
+    kind = type(value)
+    if kind is float:
+        return (kind, _DOUBLE(value))
+    if kind is np.ndarray:
+        return (kind, value.dtype.str, value.shape, value.tobytes())
+    if kind is list or kind is tuple:
+        return (kind, tuple(_comparable(v) for v in value))
+    if kind is dict:
+        return (kind, {k: _comparable(v) for k, v in value.items()})
+    return (kind, value)
+
+
+def _same(a: dict, b: dict) -> bool:
+    return _comparable(a) == _comparable(b)
+
+
+def _same_message(a, b) -> bool:
+    """Same class, header and every attribute (fields, ``_msgbuf``, ``_payload``, ``_crc``,
+    ``_signed``, ...)."""
+    va, vb = dict(vars(a)), dict(vars(b))
+    ha, hb = va.pop("_header", None), vb.pop("_header", None)
+    return (type(a) is type(b) and (ha is None) == (hb is None)
+            and (ha is None or vars(ha) == vars(hb)) and _same(va, vb))
+
+
+def _sample_fields(s) -> dict:
+    return {f: getattr(s, f) for f in s.__dataclass_fields__}
+
+
+def _mav_counters(codec):
+    mav = codec.mav
+    return (mav.total_bytes_received, mav.total_packets_received, mav.total_receive_errors,
+            mav.buf_len())
+
+
+def _decode_both(chunks, **kw):
+    """The same bytes through the direct decode and through pymavlink only: messages
+    (class, every attribute, header), samples, statistics and pymavlink's own counters
+    must be the same. Returns the direct decode's (messages, samples, statistics)."""
+    results = []
+    for direct in (True, False):
+        codec = MavlinkCodec(clock=lambda: 7.0, direct_decode=direct, **kw)
+        msgs, samples = [], []
+        for c in chunks:
+            got = codec.feed_messages(c)
+            msgs += got
+            for m in got:
+                if codec.is_vehicle(m):
+                    samples += codec.samples(m, 7.0)
+        results.append((msgs, samples, codec.statistics(), _mav_counters(codec)))
+    (fm, fs, fstat, fc), (sm, ss, sstat, sc) = results
+    assert len(fm) == len(sm)
+    for a, b in zip(fm, sm, strict=True):
+        assert _same_message(a, b), (a, b)
+    assert len(fs) == len(ss)
+    for a, b in zip(fs, ss, strict=True):
+        assert type(a) is type(b) and _same(_sample_fields(a), _sample_fields(b)), (a, b)
+    assert fstat == sstat
+    assert fc == sc
+    return fm, fs, fstat
+
+
+_FORMAT_VALUES = {
+    "B": st.integers(0, 255), "b": st.integers(-128, 127), "H": st.integers(0, 65535),
+    "h": st.integers(-32768, 32767), "I": st.integers(0, 2**32 - 1),
+    "i": st.integers(-2**31, 2**31 - 1), "Q": st.integers(0, 2**64 - 1),
+    "q": st.integers(-2**63, 2**63 - 1), "f": st.floats(width=32),  # NaN and inf included
+    "d": st.floats(),
+}
+_DIRECT_CLASSES = [mavlink.mavlink_map[getattr(mavlink, f"MAVLINK_MSG_ID_{n}")]
+                   for n in DIRECT_TYPES]
+
+
+def _field_values(cls):
+    """Values in the constructor's (XML) order; zeros often, so MAVLink 2 truncates."""
+    wire = cls.unpacker.format.lstrip("<")
+    per_wire = [_FORMAT_VALUES[c] for c in wire]
+    return st.tuples(*(st.one_of(st.just(0), per_wire[k]) for k in cls.orders))
+
+
+@st.composite
+def _direct_frames(draw):
+    """(packet bytes, message class) of a direct type, MAVLink 1 or 2, any ids."""
+    cls = draw(st.sampled_from(_DIRECT_CLASSES))
+    values = draw(_field_values(cls))
+    mav = mavlink.MAVLink(None, srcSystem=draw(st.integers(0, 255)),
+                          srcComponent=draw(st.integers(0, 255)))
+    mav.seq = draw(st.integers(0, 255))
+    return bytes(cls(*values).pack(mav, force_mavlink1=draw(st.booleans()))), cls
+
+
+def _reframe(packet: bytes, payload: bytes, **header: int) -> bytes:
+    """``packet`` with another payload, length and a correct CRC (and, MAVLink 2, other
+    ``incompat`` / ``compat`` flags)."""
+    cls = mavlink.mavlink_map[packet[5] if packet[0] == 0xFE
+                              else packet[7] | packet[8] << 8 | packet[9] << 16]
+    hlen = 6 if packet[0] == 0xFE else 10
+    head = bytearray(packet[:hlen])
+    head[1] = len(payload)
+    for name, k in (("incompat", 2), ("compat", 3)):
+        if name in header:
+            head[k] = header[name]
+    crc = mavlink.x25crc(bytes(head[1:]) + payload + bytes((cls.crc_extra,))).crc
+    return bytes(head) + payload + struct.pack("<H", crc)
+
+
+@settings(max_examples=300, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(_direct_frames(), min_size=1, max_size=6), st.data())
+def test_direct_decode_is_pymavlinks_for_any_field_values(frames, data):
+    """NaN/inf floats, integer extremes, truncated payloads, MAVLink 1 and 2, any system,
+    component and sequence number, bad CRCs, payloads cut shorter or longer than the wire
+    size, unknown ids, any compat / incompat flags, one datagram or split anywhere: what
+    comes out is what pymavlink gives."""
+    packets = []
+    for packet, cls in frames:
+        hlen = 6 if packet[0] == 0xFE else 10
+        payload = packet[hlen:-2]
+        how = data.draw(st.sampled_from(("as is", "bad crc", "short", "long", "unknown id",
+                                         "compat", "incompat")))
+        if how == "bad crc":
+            k = data.draw(st.integers(1, len(packet) - 1))
+            packet = packet[:k] + bytes((packet[k] ^ data.draw(st.integers(1, 255)),)) + \
+                packet[k + 1:]
+        elif how == "short" and len(payload) > 1:
+            packet = _reframe(packet, payload[:data.draw(st.integers(1, len(payload) - 1))])
+        elif how == "long" and packet[0] == 0xFD:
+            extra = data.draw(st.binary(min_size=1, max_size=255 - cls.unpacker.size))
+            packet = _reframe(packet, payload + bytes(cls.unpacker.size - len(payload)) + extra)
+        elif how in ("compat", "incompat") and packet[0] == 0xFD:
+            packet = _reframe(packet, payload, **{how: data.draw(st.integers(0, 255))})
+        elif how == "unknown id" and packet[0] == 0xFD:
+            packet = packet[:7] + b"\xee\xee\x00" + packet[10:]
+        packets.append(packet)
+    stream = b"".join(packets)
+    cuts = sorted(data.draw(st.lists(st.integers(0, len(stream)), max_size=3)))
+    chunks = [stream[a:b] for a, b in zip([0, *cuts], [*cuts, len(stream)], strict=True)]
+    first = frames[0][0]
+    system = first[3] if first[0] == 0xFE else first[5]
+    _decode_both(chunks, vehicle_system=data.draw(st.sampled_from((None, system))))
+
+
+@settings(max_examples=150, deadline=None, derandomize=True)
+@given(st.lists(st.tuples(st.integers(0, len(_VALID) - 1), st.integers(0, 255)), max_size=12),
+       st.integers(1, 64))
+def test_direct_decode_counts_bad_input_as_pymavlink_does(mutations, chunk):
+    """Garbage, bad CRCs, bad lengths and flags, cut frames: the same drops and counts."""
+    data = bytearray(_VALID)
+    for pos, value in mutations:
+        data[pos] = value
+    data = bytes(data)
+    out = _decode_both([data[k:k + chunk] for k in range(0, len(data), chunk)])
+    if not mutations:
+        assert sum(isinstance(x, Attitude) for x in out[1]) == 6
+
+
+def test_direct_decode_of_truncated_and_extension_free_payloads():
+    """MAVLink 2 strips trailing zeros (one kept) and a MAVLink 1 sender may omit the
+    extension fields: both are zero-padded to the full wire size, as pymavlink does."""
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    msgs = [mavlink.MAVLink_attitude_message(0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+            mavlink.MAVLink_attitude_message(1000, 0.5, 0.0, 0.0, 0.0, 0.0, 0.0),
+            mavlink.MAVLink_gps_raw_int_message(5, 3, 1, 2, 3, 4, 5, 6, 7, 8)]
+    packets = [m.pack(mav) for m in msgs]
+    assert [p[1] for p in packets] == [1, 8, 30]  # truncated: 1 of 28, 8 of 28, 30 of 52
+    v1 = mavlink.MAVLink_gps_raw_int_message(5, 3, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13)
+    v1 = v1.pack(mav, force_mavlink1=True)
+    packets.append(_reframe(v1, v1[6:6 + 30]))  # a MAVLink 1 sender without the extensions
+    _, samples, stats = _decode_both(packets, vehicle_system=1)
+    assert stats.packets_received == 4 and stats.bad_crc == 0 and stats.mavlink1_packets == 1
+    gps = [s for s in samples if isinstance(s, GpsFix)]
+    assert len(gps) == 2
+
+
+def test_direct_decode_bypasses_pymavlinks_parser():
+    """The hot types really are decoded directly (else the comparisons above compare
+    pymavlink with itself); other messages and bad frames still reach pymavlink."""
+    codec = MavlinkCodec(vehicle_system=1)
+    seen = []
+    parse = codec.mav.parse_buffer
+    codec.mav.parse_buffer = lambda data: seen.append(bytes(data)) or parse(data)
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    hot = [mavlink.MAVLink_attitude_message(10, 0.1, 0.2, 0.3, 0, 0, 0),
+           mavlink.MAVLink_scaled_imu_message(10, 1, 2, 3, 4, 5, 6, 0, 0, 0, 0),
+           mavlink.MAVLink_vfr_hud_message(20.0, 21.0, 90, 55, 584.0, 0.1)]
+    data = b"".join(m.pack(mav) for m in hot)
+    hb = mavlink.MAVLink_heartbeat_message(1, 3, 0x51, 15, 4, 3).pack(mav)
+    out = codec.feed(data + hb + data, 0.0)
+    assert [type(s).__name__ for s in out] == ["Attitude", "Imu", "VfrHud", "Heartbeat",
+                                               "Attitude", "Imu", "VfrHud"]
+    assert seen == [hb]
+    bad = bytearray(hot[0].pack(mav))
+    bad[-1] ^= 1
+    assert codec.feed(bytes(bad), 0.0) == [] and seen[-1] == bytes(bad)
+    assert codec.statistics().bad_crc == 1
+
+
+def test_direct_decode_with_signing_goes_through_pymavlink():
+    key = bytes(range(32))
+    signer = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    signer.signing.secret_key = bytearray(key)
+    signer.signing.sign_outgoing = True
+    signer.signing.timestamp = int((time.time() - 1420070400) * 1e5)
+    signed = b"".join(mavlink.MAVLink_attitude_message(i, 0.1, 0, 0, 0, 0, 0).pack(signer)
+                      for i in range(3))
+    # keyed: pymavlink checks the signatures; unkeyed: signed frames are pymavlink's too
+    _, samples, stats = _decode_both([signed, telemetry_bytes(2)], signing_key=key,
+                                        vehicle_system=1)
+    assert stats.signature_rejected == 4 and len(samples) == 3
+    _, samples, stats = _decode_both([signed, telemetry_bytes(2)], vehicle_system=1)
+    assert stats.signature_rejected == 0 and len(samples) == 3 + 4
+    codec = MavlinkCodec(vehicle_system=1)  # a key installed after construction counts too
+    codec.mav.signing.secret_key = bytearray(key)
+    assert len(codec.feed(telemetry_bytes(2) + signed, 0.0)) == 3
+    assert codec.statistics().signature_rejected == 4
+
+
+def _packets(data: bytes) -> list[bytes]:
+    f = split_tlog(data)
+    out = []
+    for s, h, n in zip(f.start.tolist(), f.header_len.tolist(), f.payload_len.tolist(),
+                       strict=True):
+        out.append(data[s:s + h + n + 2 + (13 if h == 10 and data[s + 2] & 1 else 0)])
+    return out
+
+
+def test_direct_decode_of_every_frame_of_the_sitl_flight(sitl_flight):
+    """Every frame of the real ArduPlane SITL flight, one datagram per packet and as a
+    stream cut in 1000-byte reads (frames split across reads): identical either way."""
+    packets = _packets(sitl_flight.read_bytes())
+    msgs, _, stats = _decode_both(packets)
+    assert stats.packets_received == len(packets) > 70_000
+    types = {m.get_type() for m in msgs}
+    assert {"ATTITUDE", "SCALED_IMU", "GLOBAL_POSITION_INT", "VFR_HUD", "GPS_RAW_INT"} <= types
+    stream = b"".join(packets[:5000])
+    _decode_both([stream[k:k + 1000] for k in range(0, len(stream), 1000)])
+
+
+def test_direct_decode_of_every_frame_of_a_real_flight(real_data):
+    """A real ArduPlane flight (ALFA carbonZ, MAVLink 1 with RAW_IMU, SCALED_IMU2,
+    GPS_RAW_INT), every frame: identical either way."""
+    tlogs = sorted((real_data / "alfa-no-failure").glob("*.tlog"))
+    if not tlogs:
+        pytest.skip("no ALFA tlog in the real data")
+    packets = _packets(tlogs[0].read_bytes())
+    msgs, _, stats = _decode_both(packets)
+    assert stats.packets_received == len(packets) and stats.mavlink1_packets > 10_000
+    assert {"RAW_IMU", "SCALED_IMU2", "GPS_RAW_INT"} <= {m.get_type() for m in msgs}
