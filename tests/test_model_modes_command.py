@@ -57,3 +57,15 @@ def test_unreadable_recording_is_one_line_naming_the_file_once(capsys, tmp_path)
     assert err.count("\n") == 1 and err.count(str(missing)) == 1
 
 
+
+
+def test_recording_json_reports_status_and_reason(capsys, real_data):
+    # a real 6 s UAV-ART elevator doublet: no phugoid can be fitted, and the JSON says why
+    path = real_data / "uavart-doublets" / "maneuvers" / "2022_05_07_11_13_57_el_1.csv"
+    assert main(["modes", "--recording", str(path), "--airframe",
+                 "companiond/diagnose/airframes/uavart.toml", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["phugoid"]["status"] == "not found" and "30 s" in doc["phugoid"]["reason"]
+    assert doc["short_period"]["status"] in ("identified", "unresolved")
+    assert doc["predicted"]["short_period"]["omega_n_rad_s"] > 0
+    assert all("status" in ev for ev in doc["short_period"]["events"])

@@ -117,28 +117,62 @@ def format_report(analysis, airframe) -> str:
 
 
 def _format_identified(result: dict) -> str:
-    """Identified short period and phugoid beside the airframe's prediction."""
+    """Identified short period and phugoid beside the airframe's prediction, then each
+    elevator event's and steady stretch's fit with its status."""
     predicted = result.get("predicted", {})
     lines = [f"modes identified from {result['recording']} "
-             f"({result['pitch_responses']} pitch responses)"]
+             f"({result.get('duration_s', 0.0):.1f} s, elevator input events: "
+             f"{result['pitch_responses']})"]
     if "error" in predicted:
         lines.append(f"  (no prediction: {predicted['error']})")
     else:
-        lines.append(f"  predicted at Va = {predicted['Va_m_s']:.1f} m/s by the airframe's linear model")
-    lines.append(f"  {'mode':<13} {'omega_n [rad/s]':>15} {'zeta':>7} {'R^2':>6} "
+        lines.append(f"  predicted at Va = {predicted['Va_m_s']:.1f} m/s by the airframe's "
+                     "linear model")
+    lines.append(f"  {'mode':<13} {'omega_n [rad/s]':>15} {'zeta':>7} {'R^2':>7} "
                  f"{'responses':>9}   {'predicted omega_n / zeta':>24}")
+    details = []
     for name in ("short_period", "phugoid"):
-        fit = result.get(name)
+        fit = result.get(name) or {}
         pred = predicted.get(name)
         pred_text = f"{pred['omega_n_rad_s']:.3f} / {pred['zeta']:.3f}" if pred else "-"
-        if fit is None:
-            lines.append(f"  {name:<13} {'not found (no clean free response)':>38}   {pred_text:>24}")
-            continue
-        lines.append(f"  {name:<13} {fit['omega_n_rad_s']:>15.3f} {fit['zeta']:>7.3f} "
-                     f"{fit['r2']:>6.3f} {fit['responses']:>9d}   {pred_text:>24}")
-        if "log_decrement" in fit:
-            lines.append(f"  {'':<13} logarithmic decrement: {fit['log_decrement']}")
-    return "\n".join(lines)
+        if fit.get("status") != "identified":
+            status = fit.get("status", "not found")
+            lines.append(f"  {name:<13} {status:>38}   {pred_text:>24}")
+            details.append(f"  {name}: {status}: {fit.get('reason', 'no clean response')}")
+        else:
+            lines.append(f"  {name:<13} {fit['omega_n_rad_s']:>15.3f} {fit['zeta']:>7.3f} "
+                         f"{fit['r2']:>7.4f} {fit['responses']:>9d}   {pred_text:>24}")
+            text = (f"  {name}: {fit['method']}; best {fit['t_start_s']:.1f}-{fit['t_end_s']:.1f} s: "
+                    f"omega_n {fit['omega_n_rad_s']:.3f} +- {fit['sigma_omega_n_rad_s']:.2g} rad/s, "
+                    f"zeta {fit['zeta']:.3f} +- {fit['sigma_zeta']:.2g} (Cramer-Rao 1-sigma); "
+                    f"median over {fit['responses']}: omega_n {fit['omega_n_median_rad_s']:.3f}, "
+                    f"zeta {fit['zeta_median']:.3f}, R^2 {fit['r2_median']:.4f}")
+            if "r2_Va" in fit:
+                text += f"; R^2 theta {fit['r2_theta']:.4f}, airspeed {fit['r2_Va']:.4f}"
+            details.append(text)
+            free = fit.get("free_response")
+            if free:
+                details.append(f"    free response after the input: omega_n "
+                               f"{free['omega_n_rad_s']:.3f}, zeta {free['zeta']:.3f}, "
+                               f"R^2 {free['r2']:.4f}")
+            ld = fit.get("log_decrement") or (free or {}).get("log_decrement")
+            if ld:
+                details.append(f"    logarithmic decrement: zeta {ld['zeta']:.3f}, omega_n "
+                               f"{ld['omega_n_rad_s']:.3f} ({ld['peaks']} peaks)")
+            else:
+                details.append("    logarithmic decrement: fewer than three clear peaks")
+        for ev in fit.get("events", []):
+            if "omega_n_rad_s" in ev:
+                row = (f"omega_n {ev['omega_n_rad_s']:.3f} zeta {ev['zeta']:.3f} "
+                       f"R^2 {ev['r2']:.4f}")
+                if "predicted_mode_r2" in ev:
+                    row += f" (R^2 {ev['predicted_mode_r2']:.4f} with the predicted mode)"
+            else:
+                row = "no fit"
+            why = f": {ev['reason']}" if ev.get("reason") else ""
+            details.append(f"    {ev['t_start_s']:7.2f}-{ev['t_end_s']:7.2f} s  {ev['status']:<10} "
+                           f"{row}{why}")
+    return "\n".join(lines + [""] + details)
 
 
 def _run_recording(args, airframe) -> int:

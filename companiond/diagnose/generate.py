@@ -39,6 +39,13 @@ What is written (:func:`write_recording`):
   onsets. The diagnosis never opens it (recording.md: "the project must never read a
   sidecar"); only the tests and the benchmark compare it with what ``diagnose`` found.
 
+Open-loop flights (``fly(..., open_loop=True)``, for ``modes --recording``): the ground
+station switches to MANUAL instead and flies RC_CHANNELS_OVERRIDE at 25 Hz, the sticks at
+the nominal aircraft's trim (elevator and throttle through the airframe's servo map),
+elevator doublets and a pulse (:func:`open_loop_schedule`), then the stick held still; only
+a wings-leveller on the aileron stick closes a loop. The pitch responses are then the
+airframe's own short period and phugoid.
+
 Everything random is seeded from ``seed`` (schedule, plant gusts, sensors).
 """
 
@@ -57,7 +64,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from companiond.model.airframe import Airframe, airframe_to_toml, load_airframe
 from companiond.model.frames import quaternion_from_euler, wrap_pi
 
-__all__ = ["ConcealedEffect", "GeneratedFlight", "fly", "write_recording"]
+__all__ = ["ConcealedEffect", "GeneratedFlight", "fly", "open_loop_schedule", "write_recording"]
 
 #: Main-loop rate of the emulated ArduPlane [Hz]: 50 Hz streams need more than 62.5 Hz
 #: (ARDUPLANE.md: requests above 0.8 x SCHED_LOOP_RATE are DENIED).
@@ -77,6 +84,7 @@ _ORIGIN = (-35.363261, 149.165230, 584.0)
 _CMD_SET_MESSAGE_INTERVAL = 511
 _CMD_DO_SET_MODE = 176
 _GUIDED = 15
+_MANUAL = 0
 
 
 @dataclass(frozen=True, slots=True)
@@ -238,7 +246,8 @@ class _GroundStation:
             for msg in self.mav.parse_buffer(data) or []:
                 kind = msg.get_type()
                 if kind == "ATTITUDE":
-                    self.state.update(phi=msg.roll, theta=msg.pitch, psi=msg.yaw, q=msg.pitchspeed)
+                    self.state.update(phi=msg.roll, theta=msg.pitch, psi=msg.yaw, q=msg.pitchspeed,
+                                      p=msg.rollspeed)
                 elif kind == "VFR_HUD":
                     self.state["Va"] = msg.airspeed
                 elif kind == "GLOBAL_POSITION_INT":
@@ -309,6 +318,100 @@ class _GroundStation:
             [float(v) for v in q], 0.0, 0.0, 0.0, thrust))
 
 
+def open_loop_schedule(duration_s: float, scale: float = 1.0) -> list[tuple[float, float, float]]:
+    """The open-loop flight's elevator inputs ``(t_start [s], length [s], delta_e [rad])``.
+
+    Four doublets (0.3 s each way, 3 deg, alternating sign, 3 s apart) for the short
+    period, then one 2 deg nose-up pulse of 2 s at 15 s, released to the trim stick and held
+    still to the end of the flight for the phugoid (book sign: negative delta_e is nose up).
+    ``scale`` multiplies every amplitude (larger inputs for flights in turbulence).
+    """
+    events: list[tuple[float, float, float]] = []
+    amp = math.radians(3.0) * scale
+    for i, t0 in enumerate((3.0, 6.0, 9.0, 12.0)):
+        if t0 + 2.5 > duration_s:
+            break
+        sign = 1.0 if i % 2 == 0 else -1.0
+        events += [(t0, 0.3, -sign * amp), (t0 + 0.3, 0.3, sign * amp)]
+    if duration_s > 15.0 + 2.0:
+        events.append((15.0, 2.0, -math.radians(4.0) * scale))
+    return events
+
+
+def _stick_pwm(pwm: float, servo) -> int:
+    """The RC stick PWM whose MANUAL pass-through gives servo output ``pwm`` (SRV_Channel:
+    the normalised command times the throw on that side of SERVOn_TRIM, REVERSED flips)."""
+    trim = float(servo.pwm_trim)
+    s = (pwm - trim) / (servo.pwm_max - trim) if pwm >= trim else (pwm - trim) / (trim - servo.pwm_min)
+    e = -s if servo.reversed else s
+    return round(1500.0 + 400.0 * float(np.clip(e, -1.0, 1.0)))
+
+
+class _OpenLoopStation(_GroundStation):
+    """The ground station of an open-loop test flight: MANUAL with RC_CHANNELS_OVERRIDE.
+
+    The pitch axis is open loop, as a pilot flying mode-identification inputs: the elevator
+    and throttle sticks sit at the nominal aircraft's trim, the elevator moves only by
+    :func:`open_loop_schedule`, the throttle never. Only the roll axis is closed (a
+    wings-leveller on ATTITUDE roll and roll rate through the aileron stick), so that the
+    spiral mode does not take the aircraft away; the rudder stick stays centred.
+    """
+
+    def __init__(self, af: Airframe, trim, duration_s: float, rate_hz: float, scale: float = 1.0):
+        super().__init__(np.random.default_rng(0), 0.0, rate_hz, 0.0, 0.0, 0.0)
+        from companiond.model.airframe import pwm_from_surfaces
+
+        self.af = af
+        self.trim_delta = np.asarray(trim.delta_cmd, dtype=float)
+        self.elevator_events = open_loop_schedule(duration_s, scale)
+        self.thr_pwm = round(1100 + 800 * float(np.clip(self.trim_delta[3], 0.0, 1.0)))
+        self._pwm_from_surfaces = pwm_from_surfaces
+        self.next_mode_retry_s = 1.0
+
+    def _elevator_stick(self, t: float) -> int:
+        d = self.trim_delta.copy()
+        for t0, length, de in self.elevator_events:
+            if t0 <= t < t0 + length:
+                d[0] += de
+        servo = self.af.servos.elevator
+        pwm = float(self._pwm_from_surfaces(d, self.af)[servo.channel])
+        return _stick_pwm(pwm, servo)
+
+    def act(self, t: float) -> None:
+        if self.peer is None:
+            return
+        if t >= self.next_heartbeat_s:
+            self.next_heartbeat_s = t + 1.0
+            self._send(mavlink.MAVLink_heartbeat_message(
+                mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
+        first = not self.setup_sent
+        if first:
+            self.setup_sent = True
+            self._send(mavlink.MAVLink_param_request_list_message(1, 1))
+            for mid in _FAST_STREAMS:
+                self._send(mavlink.MAVLink_command_long_message(
+                    1, 1, _CMD_SET_MESSAGE_INTERVAL, 0, mid, 1e6 / self.rate_hz, 0, 0, 0, 0, 0))
+            self._send(mavlink.MAVLink_command_long_message(
+                1, 1, _CMD_DO_SET_MODE, 0, 1, _MANUAL, 0, 0, 0, 0, 0))
+        elif self.mode != _MANUAL and t >= self.next_mode_retry_s:  # retry, as a GCS does
+            self.next_mode_retry_s = t + 1.0
+            self._send(mavlink.MAVLink_command_long_message(
+                1, 1, _CMD_DO_SET_MODE, 0, 1, _MANUAL, 0, 0, 0, 0, 0))
+        if not first and t + 1e-9 < self.next_setpoint_s:
+            return
+        self.next_setpoint_s = t + 1.0 / SETPOINT_HZ
+        s = self.state
+        aileron = float(np.clip(-1.5 * s.get("phi", 0.0) - 0.3 * s.get("p", 0.0), -0.5, 0.5))
+        ch = [0] * 8
+        ch[0] = round(1500 + 400 * aileron)
+        ch[1] = self._elevator_stick(t)
+        ch[2] = self.thr_pwm
+        ch[3] = 1500
+        # RC channels 1-4 are roll, pitch, throttle, yaw (RCMAP defaults); 65535 = unchanged
+        chans = [ch[0], ch[1], ch[2], ch[3]] + [65535] * 4
+        self._send(mavlink.MAVLink_rc_channels_override_message(1, 1, *chans))
+
+
 def fly(
     airframe: Airframe | str | Path,
     effects: tuple[ConcealedEffect, ...] | list = (),
@@ -316,6 +419,8 @@ def fly(
     seed: int = 0,
     rate_hz: float = 50.0,
     Va_trim: float | None = None,
+    open_loop: bool = False,
+    open_loop_scale: float = 1.0,
 ) -> GeneratedFlight:
     """Fly one closed-loop sim-bridge recording with ``effects`` concealed in the plant.
 
@@ -327,6 +432,12 @@ def fly(
     seed : seeds the test-input schedule, the initial heading, the plant and the sensors.
     rate_hz : telemetry stream rate [Hz] (at most 80 at the 100 Hz loop).
     Va_trim : cruise airspeed [m/s]; default :func:`cruise_speed`.
+    open_loop : fly MANUAL with RC_CHANNELS_OVERRIDE instead (:class:`_OpenLoopStation`):
+        the sticks at the nominal trim, elevator doublets and a pulse
+        (:func:`open_loop_schedule`), then the stick held still, so that the pitch
+        responses are the airframe's own short period and phugoid (``modes --recording``).
+    open_loop_scale : multiplies the open-loop inputs' amplitudes (3 deg doublets and a
+        4 deg pulse at 1).
     """
     from sim_bridge.bridge import SimBridge
     from sim_bridge.plant import trim_straight_level
@@ -354,8 +465,11 @@ def fly(
             "effects": [_scenario_effect(e) for e in effects],
             "autopilot": {"mode": "FBWA", "armed": True, "params": _autopilot_params(af, Va, trim)},
         }, source=f"concealed-{seed}")
-        gcs = _GroundStation(rng, duration_s, rate_hz, Va, float(trim.x12[7]),
-                             float(trim.delta_cmd[3]))
+        if open_loop:
+            gcs = _OpenLoopStation(af, trim, duration_s, rate_hz, open_loop_scale)
+        else:
+            gcs = _GroundStation(rng, duration_s, rate_hz, Va, float(trim.x12[7]),
+                                 float(trim.delta_cmd[3]))
         tlog = tmp_path / "flight.tlog"
         bridge = SimBridge(scenario, tlog_path=tlog, boot_epoch_s=1.7e9 + seed)
         try:
