@@ -32,7 +32,8 @@ is mostly *below* the interval, conservative), and ``matched`` (synthetic.matche
 the flight's own noise, as the consistency test uses; issue 5's target is on this one).
 
 Run: ``/opt/venv/bin/python benchmarks/bench_estimation_turbulence.py [--quick]``
-(~4 min; ``--quick``: 3 flights, long flights of 300 s). Prints figures; asserts nothing.
+(~4 min; ``--quick``: 3 flights, long flights of 300 s; ``--long``: only the long flights).
+Prints figures; asserts nothing.
 """
 
 from __future__ import annotations
@@ -115,6 +116,15 @@ def main(argv: list[str]) -> int:
     n = 3 if quick else N_FLIGHTS
     long_s = 300.0 if quick else LONG_S
     t0 = time.perf_counter()
+    if "--long" not in argv:
+        _short_flights(n)
+    _long_flights(n, long_s)
+    print(f"total {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+def _short_flights(n: int) -> None:
+    t0 = time.perf_counter()
     short = fly(cases(n), SHORT_S, np.random.default_rng(SEED))
     print(f"{n} flights x {SHORT_S:.0f} s, 8 m/s + Dryden moderate (seed {SEED}), "
           f"flown in {time.perf_counter() - t0:.1f} s")
@@ -138,6 +148,8 @@ def main(argv: list[str]) -> int:
               f" below {100 * mean['nees_below']:.1f}%, mean {mean['nees_mean']:.1f}; "
               f"z2 {np.array2string(np.round(mean['z2'], 2))}")
 
+
+def _long_flights(n: int, long_s: float) -> None:
     t1 = time.perf_counter()
     long = fly(cases(n), long_s, np.random.default_rng(SEED + 1))
     print(f"\n{n} flights x {long_s:.0f} s flown in {time.perf_counter() - t1:.1f} s "
@@ -152,8 +164,6 @@ def main(argv: list[str]) -> int:
           f" m/s; floor (true air-mass mean vs steady) mean "
           f"{np.mean([r['floor_whole'] for r in rs]):.2f} max {np.max([r['floor_whole'] for r in rs]):.2f}"
           f" m/s; attitude max {np.round(np.max([r['att'] for r in rs], axis=0), 3)} deg")
-    print(f"total {time.perf_counter() - t0:.1f} s")
-    return 0
 
 
 if __name__ == "__main__":

@@ -199,6 +199,27 @@ def test_measurement_jacobians_match_finite_differences_over_the_error_state(see
                                    err_msg=name)
 
 
+@settings(max_examples=20, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), ref=st.floats(10.0, 40.0))
+def test_airspeed_update_takes_the_scale_column_at_the_reference_airspeed(seed, ref):
+    """With ``airspeed_ref`` the pitot scale's column is that airspeed, every other column and
+    the innovation those of :func:`ekf.h_airspeed`; without it, the exact Jacobian."""
+    rng = np.random.default_rng(seed)
+    x = _random_flight_state(rng)
+    A = rng.normal(size=(ekf.DIM_ERROR, ekf.DIM_ERROR))
+    P = 0.01 * A @ A.T + 0.1 * np.eye(ekf.DIM_ERROR)
+    h, H = ekf.h_airspeed(x)
+    z = h + 0.3
+    for airspeed_ref, column in ((None, H[0, ekf.DK]), (ref, ref)):
+        Hr = H.copy()
+        Hr[0, ekf.DK] = column
+        expected = ekf.update(x, P, np.array([z - h]), Hr, np.array([[0.25]]), 1e9)
+        got = ekf.update_airspeed(x, P, z, 0.5, 1e9, airspeed_ref)
+        np.testing.assert_allclose(got[0], expected[0], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(got[1], expected[1], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(got[2].S, Hr @ P @ Hr.T + 0.25, rtol=1e-12)
+
+
 def test_air_velocity_is_ground_velocity_less_wind_and_gust():
     x = _random_flight_state(np.random.default_rng(3))
     u = ekf.air_velocity_ned(x)

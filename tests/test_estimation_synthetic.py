@@ -127,6 +127,9 @@ def test_steady_winds_meet_the_targets(flights, name):
     assert all(h is Health.OK for h in H[10:])
     if name == "wind10":  # the pitot reads 0.95 x true airspeed; the filter finds it
         assert abs(state.x[18] - 0.95) < 0.02
+        # the slow mean airspeed the scale's Jacobian is taken at: the corrected reading's,
+        # i.e. the true airspeed the pilot holds (25 m/s), not the pitot's 0.95 x 25
+        assert abs(state.airspeed_ref_m_s - 25.0) < 1.0, state.airspeed_ref_m_s
 
 
 def _air_mass_bound(flight):

@@ -117,6 +117,27 @@ the predict's ``F P F'`` on 24 x 24, measured in bench_ekf.py). Schmidt "conside
 were the alternative; they save the drift's own update but not the covariance
 propagation, which is the cost here.
 
+Pitot scale: the pitot reads ``z = k_as |u|``, a product of two uncertain states, the scale
+and the air velocity ``u`` (whose along-nose part is mostly the longitudinal gust in
+turbulence). Taken at the instantaneous ``|u|``, the scale's column ``dh/dk_as = |u|`` follows
+the gust estimate, which follows the reading, so the scale's gain correlates with its own
+innovation and ``E[K y] != E[K] E[y]``: the scale ratchets up in turbulence at a rate growing
+with the gust variance and the pitot's weight. Measured on the sim bridge's Dryden (flight 1,
+600 s, the matched tuning: pitot 0.5 m/s, gust 2.1 m/s, 263 m): ``k_as`` 1.161 (true 1.0), the
+longitudinal gust estimate +2.2 m/s mean against a true +0.1, with the longitudinal gust
+*alone* (lateral and vertical switched off, the filter's first-order model then exact)
+1.145, so not a model mismatch; an iterated update (IEKF, the exact nonlinear solution per
+sample) made it worse, 1.39, and a looser pitot (2 m/s) hid it (1.001). The column is
+therefore taken at a slow mean of the true airspeed, ``airspeed_ref`` (the estimator's
+exponential mean of the corrected reading ``z / k_as`` over ``airspeed_ref_time_s`` = 60 s, far
+beyond the gusts' ``L / Va`` of 8-11 s): the scale is the gain of the *mean* airspeed, and the
+innovation's gust part no longer scales its own correction. The value ``k_as |u|`` and every
+other column stay exact; the column's error is ``dk_as (|u| - airspeed_ref)``, 0.04 m/s at a
+2 % scale error and a 2 m/s gust. Same flight: ``k_as`` 1.161 -> 1.003, longitudinal-only 1.145 ->
+0.983, the air-mass error 2.88 -> 0.90 m/s. The turbulence's rectification of the reading
+(``E|u| > |E u|`` by the unobserved lateral and vertical variance over ``2 |u|``) is real but
+small: (0.65^2 + 1.54^2) / 50 = 0.06 m/s, a 0.2 % scale, the 0.998 the true states give.
+
 Update (per measurement): ``h(x)`` and its Jacobian ``H`` over the error state; the
 covariance algebra (gain, Joseph-form covariance) is filterpy's
 (:func:`filterpy.kalman.update`, called on the error state ``dx = 0``), then ``dx`` is
@@ -585,9 +606,21 @@ def h_airspeed(x: np.ndarray) -> tuple[float, np.ndarray]:
     return k * Va, H
 
 
-def update_airspeed(x, P, airspeed_meas: float, sigma: float, gate: float):
-    """Pitot airspeed [m/s]: makes the wind (and the pitot scale) observable."""
+def update_airspeed(x, P, airspeed_meas: float, sigma: float, gate: float,
+                    airspeed_ref: float | None = None):
+    """Pitot airspeed [m/s]: makes the wind (and the pitot scale) observable.
+
+    ``airspeed_ref`` [m/s]: the slow mean of the true airspeed (the estimator's running
+    mean of the corrected reading, over much longer than the gusts' ``L / Va``) at which
+    the scale's column ``dh / dk_as`` is taken; None: the instantaneous ``|u|`` (the exact
+    Jacobian of :func:`h_airspeed`). The instantaneous one follows the gust estimate, which
+    follows the reading, so the scale's gain correlates with its innovation: in turbulence
+    ``k_as`` ratchets up (module docstring, "Pitot scale").
+    """
     h, H = h_airspeed(x)
+    if airspeed_ref is not None and math.isfinite(airspeed_ref):
+        H = H.copy()
+        H[0, DK] = airspeed_ref
     return update(x, P, np.array([airspeed_meas - h]), H, np.array([[sigma**2]]), gate,
                   "airspeed")
 

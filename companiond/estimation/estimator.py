@@ -131,6 +131,10 @@ class EstimatorState:
     gps_reset_s: float = -math.inf  # last reset to GPS [s]
     pitot_bad_since_s: float = math.nan
     pitot_dead: bool = False
+    #: running mean of the corrected pitot reading ``z / k_as`` over
+    #: ``params.airspeed_ref_time_s`` [m/s]: where the pitot scale's Jacobian is taken
+    #: (ekf.update_airspeed); NaN until the first accepted reading
+    airspeed_ref_m_s: float = math.nan
     heading_fused_s: float = -math.inf
     mag_fused_s: float = -math.inf  # last accepted compass heading [s]
     mag_tested_s: float = -math.inf  # last compass heading tested against the gate [s]
@@ -670,11 +674,23 @@ def _airspeed_step(state: EstimatorState, sample: VfrHud, params: EkfParams) -> 
             since = sample.time_s
         dead = state.pitot_dead or sample.time_s - since >= params.pitot_dead_after_s
         return _count(replace(state, pitot_bad_since_s=since, pitot_dead=dead), "airspeed:dead")
+    last = state.last_time.get("airspeed_ref", math.nan)
     x, P, inn = ekf.update_airspeed(state.x, state.P, sample.airspeed_m_s, params.airspeed_noise,
-                                    chi2_gate(params.airspeed_gate, 1))
+                                    chi2_gate(params.airspeed_gate, 1), state.airspeed_ref_m_s)
     if inn.accepted:
+        # the slow mean of the true airspeed (ekf.update_airspeed): an exponential mean of
+        # the corrected reading with the time constant airspeed_ref_time_s
+        corrected = sample.airspeed_m_s / float(x[18])
+        ref = state.airspeed_ref_m_s
+        if math.isfinite(ref) and math.isfinite(last) and sample.time_s > last:
+            ref += (corrected - ref) * -math.expm1(-(sample.time_s - last)
+                                                   / params.airspeed_ref_time_s)
+        elif not math.isfinite(ref):
+            ref = corrected
         return _count(replace(state, x=x, P=P, innovation=inn, pitot_dead=False,
-                              pitot_bad_since_s=math.nan), "airspeed:accepted")
+                              pitot_bad_since_s=math.nan, airspeed_ref_m_s=ref,
+                              last_time=_with_time(state, "airspeed_ref", sample.time_s)),
+                      "airspeed:accepted")
     return _count(replace(state, innovation=inn), "airspeed:nis")
 
 

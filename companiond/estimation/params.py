@@ -55,6 +55,9 @@ class EkfParams:
     gust_sigma: float = 1.5  # gust std per axis [m/s] (Dryden light 1.06, moderate 2.12)
     gust_length_m: float = 200.0  # Dryden length scale L_u = L_v; time constant L / Va [m]
     airspeed_scale_walk: float = 1e-4  # pitot scale random walk [1/s/sqrt(Hz)]
+    #: time constant of the running mean airspeed at which the pitot scale's Jacobian is
+    #: taken, long against the gusts' L / Va (ekf.update_airspeed) [s]
+    airspeed_ref_time_s: float = 60.0
     baro_bias_walk: float = 0.02  # baro offset random walk [m/s/sqrt(Hz)]
     position_walk: float = 0.01  # position random walk [m/s/sqrt(Hz)] (numerical floor)
 
