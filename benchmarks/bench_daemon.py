@@ -356,8 +356,7 @@ class Profiler:
             for a, b, what, *_ in self.handles:
                 if a <= c["rx"] <= b:
                     continue  # the ATTITUDE's own datagram: rx is stamped inside it
-                if b > c["rx"] and a < c["start"] and not what.startswith("task telemetry") \
-                        and not what.startswith("task control"):
+                if b > c["rx"] and a < c["start"] and not what.startswith("task telemetry"):
                     other[what].append((min(b, c["start"]) - max(a, c["rx"])) * 1e3)
         own = col(lambda c: next((b - c["rx"] for a, b, *_ in self.handles if a <= c["rx"] <= b),
                                  0.0))
@@ -470,7 +469,7 @@ async def _measure(rate_hz: float, seconds: float, data_dir: Path, profile: bool
                     # the daemon's event loop is the benchmark's own load. Done with it.
                     await gcs_stack.aclose()
                 await asyncio.sleep(3.0)  # settle onto the mission
-                daemon.latency_s.clear()
+                daemon.latency.clear()
                 cycle_cpu.clear()
                 if profiler is not None:
                     profiler.clear()

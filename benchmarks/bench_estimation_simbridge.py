@@ -36,6 +36,7 @@ import sys
 import time
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
 
 from companiond.estimation import EkfParams, initial_state, step
@@ -204,8 +205,6 @@ def run(samples, truth, params: EkfParams) -> dict:
                                state.ref_lat_deg, state.ref_lon_deg, state.ref_alt_m)
     R_true = R_ned_b_from_euler(*tr[:, 1:4].T)
     R_est = R_ned_b_from_quaternion(est[:, 1:5])
-    from scipy.spatial.transform import Rotation
-
     dth = Rotation.from_matrix(np.einsum("kij,klj->kil", R_true, R_est)).as_rotvec()
     err = np.concatenate([p_true - est[:, 10:13], tr[:, 9:12] - est[:, 13:16], dth], 1)[sel]
     Pb = P9[sel]

@@ -91,7 +91,6 @@ from companiond.onboard import (
     NavFrame,
     StackState,
     cycle_estimate,
-    frame_change,
     guidance_step,
     nav_frame,
     nav_from_cycle_estimate,
@@ -107,8 +106,7 @@ from companiond.safety import (
 )
 
 __all__ = ["DESIGN_AIRSPEED_M_S", "Daemon", "DaemonEvent", "LatencyStats", "SlackCollector",
-           "default_mission", "design_gains_isolated", "frame_change", "rotate_tlogs",
-           "run_daemon", "tlog_path"]
+           "default_mission", "design_gains_isolated", "rotate_tlogs", "run_daemon", "tlog_path"]
 
 log = logging.getLogger("companiond.daemon")
 
@@ -458,7 +456,6 @@ class Daemon:
         self._last_cycle_loop_s = -math.inf  # event-loop clock of the last cycle's end [s]
         self._cycle_done = asyncio.Event()
         self._record: dict[str, Any] | None = None  # the last cycle's, for on_cycle
-        self._frame_change: tuple[tuple, np.ndarray, np.ndarray] | None = None  # key, A, b
         self._frames: dict[tuple, NavFrame] = {}  # (EKF origin, home) -> its NavFrame
         self._last_cycle_vehicle_s: float | None = None
         self._last_watchdog_s = -math.inf
@@ -471,28 +468,13 @@ class Daemon:
 
     # ---------------------------------------------------------------- the pure-ish steps
 
-    @property
-    def latency_s(self) -> LatencyStats:
-        """:attr:`latency` (``numpy.asarray`` of it: the last :data:`LATENCY_RING` values)."""
-        return self.latency
-
-    def _about_home(self, est, state: EstimatorState | None = None) -> np.ndarray | None:
+    def _about_home(self, est) -> np.ndarray | None:
         """A :class:`~companiond.estimation.NavEstimate`'s position about the vehicle's
-        home [m, NED], or None.
-
-        ``state``: the estimator state ``est`` was made of; its NED position then goes
-        through :func:`~companiond.onboard.frame_change` (cached per EKF origin and home)
-        rather than through ``est``'s latitude and longitude (the same point, ~30 times
-        cheaper). The control cycle itself uses :meth:`_frame` on scalars."""
+        home [m, NED], or None. The control cycle itself uses :meth:`_about_vehicle_home`
+        on scalars."""
         home = self.vehicle.home
         if home is None or not math.isfinite(est.lat_deg):
             return None
-        if state is not None and state.x is not None:
-            key = (state.ref_lat_deg, state.ref_lon_deg, state.ref_alt_m, home)
-            if self._frame_change is None or self._frame_change[0] != key:
-                self._frame_change = (key, *frame_change(key[:3], home))
-            _, A, b = self._frame_change
-            return A @ est.p_ned + b
         return ned_from_geodetic(est.lat_deg, est.lon_deg, est.alt_m, home.lat_deg,
                                  home.lon_deg, home.alt_amsl_m)
 
@@ -517,13 +499,11 @@ class Daemon:
             return None
         return self._frame(home).about_home(view.p_ned)
 
-    def status(self, now_s: float, est=None, p_home: np.ndarray | None = None) -> VehicleStatus:
+    def status(self, now_s: float, est=None) -> VehicleStatus:
         """The gates' view of the vehicle and of an estimate (a
-        :class:`~companiond.estimation.NavEstimate`, or the current one), now.
-
-        ``p_home``: :meth:`_about_home` of ``est`` when the caller has it."""
+        :class:`~companiond.estimation.NavEstimate`, or the current one), now."""
         est = estimate(self.estimator) if est is None else est
-        return self._status(now_s, est, self._about_home(est) if p_home is None else p_home)
+        return self._status(now_s, est, self._about_home(est))
 
     def _status(self, now_s: float, est, p_home) -> VehicleStatus:
         """:meth:`status` of ``est`` (a ``NavEstimate`` or a

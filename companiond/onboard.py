@@ -69,8 +69,8 @@ class GuidanceOutput:
     cross_track_m: float  # to the path being flown, from the estimate [m]
 
 
-def nav_from_estimate(estimate, home: Home, measured_airspeed_m_s: float | None = None,
-                      p_ned: np.ndarray | None = None) -> NavState | None:
+def nav_from_estimate(estimate, home: Home, measured_airspeed_m_s: float | None = None
+                      ) -> NavState | None:
     """The guidance view of an EKF estimate, in the mission's NED frame (about ``home``).
 
     Parameters
@@ -79,9 +79,6 @@ def nav_from_estimate(estimate, home: Home, measured_airspeed_m_s: float | None 
         outer loops fly it divided by the EKF's pitot scale: unlike the estimate
         ``|v_ned - wind - gust|``, it sees the gusts as the pitot does. None uses the
         estimate (a dead or missing pitot).
-    p_ned : ``ned_from_geodetic`` of the estimate about ``home`` [m], when the caller has
-        it already (the daemon's gates need the same conversion each cycle); its down
-        component is replaced by the height below. None computes it.
 
     Returns None while the estimate is not usable (not initialised, or not finite). Height
     is ``alt - home alt`` as ArduPilot means height above home (not the ellipsoid's local
@@ -91,11 +88,8 @@ def nav_from_estimate(estimate, home: Home, measured_airspeed_m_s: float | None 
               estimate.psi, estimate.airspeed_m_s)
     if not all(math.isfinite(v) for v in values) or not np.all(np.isfinite(estimate.v_ned)):
         return None
-    if p_ned is None:
-        p_ned = ned_from_geodetic(estimate.lat_deg, estimate.lon_deg, estimate.alt_m,
-                                  home.lat_deg, home.lon_deg, home.alt_amsl_m)
-    else:
-        p_ned = np.array(p_ned, float)  # a copy: the caller's stays as it was
+    p_ned = ned_from_geodetic(estimate.lat_deg, estimate.lon_deg, estimate.alt_m,
+                              home.lat_deg, home.lon_deg, home.alt_amsl_m)
     p_ned[2] = -(estimate.alt_m - home.alt_amsl_m)
     airspeed = float(estimate.airspeed_m_s)
     scale = float(estimate.airspeed_scale)

@@ -23,7 +23,6 @@ from dataclasses import dataclass, replace
 from enum import Enum
 
 from companiond.config import LimitsConfig
-from companiond.control.setpoints import AttitudeSetpoint
 
 __all__ = [
     "TRANSITIONS",
@@ -168,8 +167,5 @@ def apply_envelope(setpoint, previous, limits: LimitsConfig, dt_s: float) -> Env
         roll = clip("bank_rate", roll, previous.roll_rad - step_roll, previous.roll_rad + step_roll)
         pitch = clip("pitch_rate", pitch, previous.pitch_rad - step_pitch,
                      previous.pitch_rad + step_pitch)
-    if type(setpoint) is AttitudeSetpoint:  # the daemon's, every cycle: no generic replace
-        out = AttitudeSetpoint(roll, pitch, thrust, setpoint.valid_until_s)
-    else:
-        out = replace(setpoint, roll_rad=roll, pitch_rad=pitch, thrust=thrust)
+    out = replace(setpoint, roll_rad=roll, pitch_rad=pitch, thrust=thrust)
     return EnvelopeResult(out, tuple(clipped), None)

@@ -5,6 +5,7 @@ geodetic round trip, and the collector that runs in the slack."""
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import gc
 import math
 from types import SimpleNamespace
@@ -16,9 +17,11 @@ from hypothesis import strategies as st
 
 from companiond.config import ControlConfig, DaemonConfig
 from companiond.control.setpoints import AttitudeSetpoint
-from companiond.daemon import Daemon, LatencyStats, SlackCollector, frame_change
+from companiond.daemon import Daemon, LatencyStats, SlackCollector
+from companiond.estimation import estimate, initial_state
 from companiond.guidance.mission import Home
 from companiond.model.frames import geodetic_from_ned, ned_from_geodetic
+from companiond.onboard import cycle_estimate, frame_change
 from hal.samples import Attitude, Imu
 
 
@@ -151,18 +154,16 @@ def test_frame_change_equals_the_geodetic_round_trip(lat, lon, alt, dlat, dlon, 
 
 def test_the_cycle_uses_the_frame_change_with_the_estimator_s_origin():
     daemon = Daemon(DaemonConfig(), SimpleNamespace())
-    home = Home(-35.36, 149.16, 584.0)
-    daemon.vehicle.home = home
-    ref = (-35.37, 149.15, 590.0)
-    p_ekf = np.array([1200.0, -800.0, -95.0])
-    lat, lon, alt = (float(v) for v in geodetic_from_ned(p_ekf, *ref))
-    est = SimpleNamespace(lat_deg=lat, lon_deg=lon, alt_m=alt, p_ned=p_ekf)
-    state = SimpleNamespace(x=np.zeros(22), ref_lat_deg=ref[0], ref_lon_deg=ref[1],
-                            ref_alt_m=ref[2])
-    via_frames = daemon._about_home(est)  # no state: through latitude and longitude
-    via_change = daemon._about_home(est, state)
-    assert np.abs(via_change - via_frames).max() < 1e-6
-    assert daemon._about_home(est, state) is not via_change  # a fresh array every cycle
+    daemon.vehicle.home = Home(-35.36, 149.16, 584.0)
+    x = np.zeros(22)
+    x[0:3] = (1200.0, -800.0, -95.0)  # the EKF's position about its own origin [m]
+    x[6] = 1.0  # level, north
+    daemon.estimator = dataclasses.replace(initial_state(), x=x, P=np.eye(21),
+                                           ref_lat_deg=-35.37, ref_lon_deg=149.15,
+                                           ref_alt_m=590.0)
+    via_geodetic = daemon._about_home(estimate(daemon.estimator))  # latitude and longitude
+    via_change = daemon._about_vehicle_home(cycle_estimate(daemon.estimator))  # the cycle's
+    assert np.abs(np.array(via_change) - via_geodetic).max() < 1e-6
 
 
 def test_slack_collector_freezes_start_up_and_restores_the_collector():

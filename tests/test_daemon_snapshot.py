@@ -44,8 +44,8 @@ def test_latency_published_over_the_recent_window_only():
     empty = _finite_json(daemon.snapshot()["latency"])
     assert empty["window"] == 0 and empty["p50_ms"] is None and empty["max_ms"] is None
     # an old slow stretch, then a recent window of 1..LATENCY_WINDOW ms
-    daemon.latency_s.extend([1.0] * 300)
-    daemon.latency_s.extend(np.arange(1, LATENCY_WINDOW + 1) * 1e-3)
+    daemon.latency.extend([1.0] * 300)
+    daemon.latency.extend(np.arange(1, LATENCY_WINDOW + 1) * 1e-3)
     lat = daemon.snapshot()["latency"]
     assert lat["window"] == LATENCY_WINDOW
     assert lat["max_ms"] == pytest.approx(LATENCY_WINDOW)

@@ -198,6 +198,14 @@ def test_bulk_decoder_matches_pymavlink(sitl_flight):
 _VALID = telemetry_bytes(4) + telemetry_bytes(2, mavlink1=True)
 
 
+def _mutated_chunks(mutations, chunk: int) -> list[bytes]:
+    """``_VALID`` with ``data[pos] = value`` for each mutation, cut into ``chunk``-byte reads."""
+    data = bytearray(_VALID)
+    for pos, value in mutations:
+        data[pos] = value
+    return [bytes(data[k:k + chunk]) for k in range(0, len(data), chunk)]
+
+
 @settings(max_examples=150, deadline=None, derandomize=True,
           suppress_health_check=[HealthCheck.too_slow])
 @given(st.binary(max_size=600))
@@ -213,13 +221,10 @@ def test_fuzz_stream_decoder_random_bytes(data):
 @given(st.lists(st.tuples(st.integers(0, len(_VALID) - 1), st.integers(0, 255)), max_size=12),
        st.integers(1, 64))
 def test_fuzz_stream_decoder_mutated_frames(mutations, chunk):
-    data = bytearray(_VALID)
-    for pos, value in mutations:
-        data[pos] = value
     codec = MavlinkCodec()
     out = []
-    for k in range(0, len(data), chunk):
-        out += codec.feed(bytes(data[k:k + chunk]))
+    for piece in _mutated_chunks(mutations, chunk):
+        out += codec.feed(piece)
     for s in out:  # whatever got through is well-formed
         if isinstance(s, Attitude):
             assert np.all(np.isfinite(s.omega_b))
@@ -445,11 +450,7 @@ def test_direct_decode_is_pymavlinks_for_any_field_values(frames, data):
        st.integers(1, 64))
 def test_direct_decode_counts_bad_input_as_pymavlink_does(mutations, chunk):
     """Garbage, bad CRCs, bad lengths and flags, cut frames: the same drops and counts."""
-    data = bytearray(_VALID)
-    for pos, value in mutations:
-        data[pos] = value
-    data = bytes(data)
-    out = _decode_both([data[k:k + chunk] for k in range(0, len(data), chunk)])
+    out = _decode_both(_mutated_chunks(mutations, chunk))
     if not mutations:
         assert sum(isinstance(x, Attitude) for x in out[1]) == 6
 

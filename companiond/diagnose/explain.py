@@ -580,9 +580,17 @@ def _cramer_rao(J, f0, problem, starts=None) -> np.ndarray:
     return np.sqrt(np.maximum(np.diag(cov), 0.0))
 
 
+def _per_window_costs(problem: Problem, th: np.ndarray) -> np.ndarray:
+    """``(2, W)`` per-window costs of ``th`` without its effect and with it from the start."""
+    i_on = param_index("onset")
+    never, always = th.copy(), th.copy()
+    never[i_on], always[i_on] = 1e12, -np.inf
+    return np.sum(problem.residuals(np.array([never, always])) ** 2, axis=(2, 3))
+
+
 def _onset_costs(problem: Problem, th: np.ndarray, onsets: np.ndarray, cw: np.ndarray | None = None
                  ) -> tuple[np.ndarray, np.ndarray]:
-    """Cost of ``cand`` started at each of ``onsets`` [s], flying only the windows it changes.
+    """Cost of ``th`` started at each of ``onsets`` [s], flying only the windows it changes.
 
     Every window is simulated on its own from its recorded initial state, so the cost of a
     model is the sum of per-window costs. With an onset ``t``, a window that ends before
@@ -595,7 +603,7 @@ def _onset_costs(problem: Problem, th: np.ndarray, onsets: np.ndarray, cw: np.nd
     ----------
     th : the model's parameter vector (its onset column is replaced).
     onsets : ``(G,)`` onset times [s].
-    cw : the ``per_window`` costs of an earlier call with the same ``th``, or None.
+    cw : :func:`_per_window_costs` of the same ``th``, or None (computed here).
 
     Returns
     -------
@@ -604,9 +612,7 @@ def _onset_costs(problem: Problem, th: np.ndarray, onsets: np.ndarray, cw: np.nd
     """
     i_on = param_index("onset")
     if cw is None:
-        never, always = th.copy(), th.copy()
-        never[i_on], always[i_on] = 1e12, -np.inf
-        cw = np.sum(problem.residuals(np.array([never, always])) ** 2, axis=(2, 3))  # (2, W)
+        cw = _per_window_costs(problem, th)
     t_w, ws, dt = problem.window_times, problem.window_s, problem.flight.arrays.dt
     h = dt / problem.substeps
     tau = max(th[param_index(f"tau_{c}")] for c in "eart")
@@ -635,7 +641,7 @@ def _onset_estimate(problem: Problem, base: np.ndarray, cand: Candidate) -> tupl
     # the change point over window starts (at least three windows after the onset): the
     # windows before it without the effect, those from it on with it
     th = cand.apply(base)
-    _, cw = _onset_costs(problem, th, np.array([problem.flight.time_s[-1] + 10.0 * w]))
+    cw = _per_window_costs(problem, th)
     split = np.concatenate([[0.0], np.cumsum(cw[0])])[1 : W - 2] + np.cumsum(cw[1][::-1])[::-1][1 : W - 2]
     t_guess = float(problem.window_times[1 + int(np.argmin(split))])
     grid = np.arange(t_guess - w, t_guess + w + 1e-9, 0.1)
@@ -659,7 +665,7 @@ def _onset_estimate(problem: Problem, base: np.ndarray, cand: Candidate) -> tupl
     return t_best, max(spread, 0.05)
 
 
-def _refine_onset(problem: Problem, base: np.ndarray, cand: Candidate, t_guess: float) -> Candidate:
+def _refine_onset(problem: Problem, base: np.ndarray, cand: Candidate) -> Candidate:
     """:func:`_onset_estimate`, then the effect refitted at that onset."""
     t_best, sigma = _onset_estimate(problem, base, cand)
     refit = _fit_candidate(problem, base, cand.entries, cand.values, t_best)
@@ -731,9 +737,8 @@ def _lag_or_delay(problem: Problem, base: np.ndarray, cand: Candidate) -> Candid
     if e is entry and cand.cost <= c:
         return cand
     refit = _fit_candidate(problem, base, (e,), np.array([v]), cand.onset_s)
-    if e is entry:
-        return refit if refit.cost < cand.cost else cand
-    refit.onset_sigma_s = cand.onset_sigma_s
+    if e is not entry:
+        refit.onset_sigma_s = cand.onset_sigma_s
     return refit if refit.cost < cand.cost else cand
 
 
@@ -840,7 +845,7 @@ def explain(problem: Problem, max_effects: int = 2, top_k: int = 3, progress=Non
         if cand.onset_s is None and problem.starts.size >= 4:
             # an effect found from the start may still have begun part-way (a failure)
             _progress(progress, f"onset of {cand.entries[0].key}")
-            late = _refine_onset(problem, base_theta, cand, float(problem.window_times[1]))
+            late = _refine_onset(problem, base_theta, cand)
             not_early = late.onset_s >= problem.window_times[0] + 2 * problem.window_s
             if not_early and (cand.cost - late.cost) / max(late.cost, 1e-12) > 0.02 and \
                     n_eff * math.log(cand.cost / late.cost) > 2 * math.log(n_eff):
@@ -893,12 +898,12 @@ def _fit_ranked(problem: Problem, base: np.ndarray, ranked: list, ranked_start: 
     for rank, (gain, entry, s_idx, delta) in enumerate(ranked):
         if gain <= 0 or (rank > 0 and gain < _SCREEN_TOLERANCE * MIN_REL * cost_now):
             continue
-        x0 = np.array([base[param_index(c)] for c in entry.columns()]) + delta
+        x_base = np.array([base[param_index(c)] for c in entry.columns()])
         onset = None if s_idx is None else float(problem.window_times[s_idx])
         x0s = None
         if onset is not None:
-            x0s = np.array([base[param_index(c)] for c in entry.columns()]) + next(
-                d for g, e, s, d in ranked_start if e.key == entry.key)
+            x0s = x_base + next(d for g, e, s, d in ranked_start if e.key == entry.key)
+        x0 = x_base + delta
         todo.append((gain, entry, x0, onset, x0s))
 
     def fit(items):

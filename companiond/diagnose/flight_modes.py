@@ -131,9 +131,7 @@ def fit_second_order(t: np.ndarray, y: np.ndarray, omega_guess: float) -> dict:
             if best is None or res.cost < best.cost:
                 best = res
     _c, _A, zeta, wn, _ph = best.x
-    e = model(best.x) - y
-    r2 = 1.0 - float(e @ e) / (float(np.sum((y - y.mean()) ** 2)) or 1e-12)
-    return {"omega_n_rad_s": float(wn), "zeta": float(zeta), "r2": float(r2)}
+    return {"omega_n_rad_s": float(wn), "zeta": float(zeta), "r2": _r2(y, model(best.x) - y)}
 
 
 def _cramer_rao(res, n_par: int) -> np.ndarray:
@@ -384,7 +382,7 @@ def _steady_stretches(t, de, airborne, tol: float) -> list[tuple[int, int]]:
     return out
 
 
-def _summary(kind: str, fits: list[dict], method: str, reason_if_none: str) -> dict:
+def _summary(fits: list[dict], method: str, reason_if_none: str) -> dict:
     good = [f for f in fits if f["status"] == "identified"]
     if not good:
         reasons = sorted({f["reason"] for f in fits if f.get("reason")})
@@ -510,13 +508,13 @@ def identify_modes_from_recording(path: str | Path, airframe: Airframe) -> dict:
             fit["free_response"] = {**free, "log_decrement": ld}
         sp_fits.append(fit)
     duration = float(t[-1] - t[0]) if t.size else 0.0
-    sp = _summary("short_period", sp_fits,
+    sp = _summary(sp_fits,
                   "LOES q/delta_e fitted to the forced response (output error)",
                   "no elevator input event (doublet, step or pulse) in the recording")
 
     # ---- phugoid: long stretches with the elevator steady
     tol = max(math.radians(0.25), 3 * float(np.median(np.abs(np.diff(de)))) if de.size > 1 else 0.0)
-    stretches = [(i, j) for i, j in _steady_stretches(t, de, airborne, tol)]
+    stretches = _steady_stretches(t, de, airborne, tol)
     longest = max((t[j] - t[i] for i, j in stretches), default=0.0)
     ph_fits = []
     settle = round(1.0 / dt)
@@ -543,7 +541,7 @@ def identify_modes_from_recording(path: str | Path, airframe: Airframe) -> dict:
     else:
         why = (f"the elevator is never steady for {PHUGOID_MIN_S:g} s (longest "
                f"{longest:.1f} s): closed-loop pitch control hides the phugoid")
-    ph = _summary("phugoid", ph_fits,
+    ph = _summary(ph_fits,
                   "damped sinusoid + trend fitted to theta and Va (steady elevator)", why)
     return {"recording": Path(path).name, "duration_s": duration,
             "pitch_responses": len(sp_fits), "predicted": predicted,

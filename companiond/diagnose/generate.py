@@ -61,7 +61,7 @@ from pathlib import Path
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from companiond.model.airframe import Airframe, airframe_to_toml, load_airframe
+from companiond.model.airframe import Airframe, airframe_to_toml, load_airframe, pwm_from_surfaces
 from companiond.model.frames import quaternion_from_euler, wrap_pi
 
 __all__ = ["ConcealedEffect", "GeneratedFlight", "fly", "open_loop_schedule", "write_recording"]
@@ -235,6 +235,28 @@ class _GroundStation:
         if self.peer is not None:
             self.sock.sendto(msg.pack(self.mav), self.peer)
 
+    def _set_mode(self, mode: int) -> None:
+        self._send(mavlink.MAVLink_command_long_message(
+            1, 1, _CMD_DO_SET_MODE, 0, 1, mode, 0, 0, 0, 0, 0))
+
+    def _keep_link(self, t: float, mode: int) -> bool:
+        """The heartbeat at 1 Hz (as every MAVLink peer) and, on the first call, the session
+        set-up: the parameter list, the stream intervals, then DO_SET_MODE ``mode``.
+        True on the call that sent the set-up."""
+        if t >= self.next_heartbeat_s:
+            self.next_heartbeat_s = t + 1.0
+            self._send(mavlink.MAVLink_heartbeat_message(
+                mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
+        if self.setup_sent:
+            return False
+        self.setup_sent = True
+        self._send(mavlink.MAVLink_param_request_list_message(1, 1))
+        for mid in _FAST_STREAMS:
+            self._send(mavlink.MAVLink_command_long_message(
+                1, 1, _CMD_SET_MESSAGE_INTERVAL, 0, mid, 1e6 / self.rate_hz, 0, 0, 0, 0, 0))
+        self._set_mode(mode)
+        return True
+
     def poll(self) -> None:
         """Read every datagram the vehicle sent this tick; keep the latest of each kind."""
         while True:
@@ -258,26 +280,12 @@ class _GroundStation:
 
     def act(self, t: float) -> None:
         """What the ground station sends at vehicle time ``t`` [s] (after the tick's telemetry)."""
-        if self.peer is None:
-            return
-        if t >= self.next_heartbeat_s:  # 1 Hz, as every MAVLink peer
-            self.next_heartbeat_s = t + 1.0
-            self._send(mavlink.MAVLink_heartbeat_message(
-                mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
-        if not self.setup_sent:
-            self.setup_sent = True
-            self._send(mavlink.MAVLink_param_request_list_message(1, 1))
-            for mid in _FAST_STREAMS:
-                self._send(mavlink.MAVLink_command_long_message(
-                    1, 1, _CMD_SET_MESSAGE_INTERVAL, 0, mid, 1e6 / self.rate_hz, 0, 0, 0, 0, 0))
-            self._send(mavlink.MAVLink_command_long_message(
-                1, 1, _CMD_DO_SET_MODE, 0, 1, _GUIDED, 0, 0, 0, 0, 0))
+        if self.peer is None or self._keep_link(t, _GUIDED):
             return
         if self.mode != _GUIDED:
             if t >= self.next_setpoint_s:  # retry, as a ground station does
                 self.next_setpoint_s = t + 1.0
-                self._send(mavlink.MAVLink_command_long_message(
-                    1, 1, _CMD_DO_SET_MODE, 0, 1, _GUIDED, 0, 0, 0, 0, 0))
+                self._set_mode(_GUIDED)
             return
         if t + 1e-9 < self.next_setpoint_s or not {"phi", "Va", "h"} <= set(self.state):
             return
@@ -359,13 +367,10 @@ class _OpenLoopStation(_GroundStation):
 
     def __init__(self, af: Airframe, trim, duration_s: float, rate_hz: float, scale: float = 1.0):
         super().__init__(np.random.default_rng(0), 0.0, rate_hz, 0.0, 0.0, 0.0)
-        from companiond.model.airframe import pwm_from_surfaces
-
         self.af = af
         self.trim_delta = np.asarray(trim.delta_cmd, dtype=float)
         self.elevator_events = open_loop_schedule(duration_s, scale)
         self.thr_pwm = round(1100 + 800 * float(np.clip(self.trim_delta[3], 0.0, 1.0)))
-        self._pwm_from_surfaces = pwm_from_surfaces
         self.next_mode_retry_s = 1.0
 
     def _elevator_stick(self, t: float) -> int:
@@ -374,41 +379,23 @@ class _OpenLoopStation(_GroundStation):
             if t0 <= t < t0 + length:
                 d[0] += de
         servo = self.af.servos.elevator
-        pwm = float(self._pwm_from_surfaces(d, self.af)[servo.channel])
+        pwm = float(pwm_from_surfaces(d, self.af)[servo.channel])
         return _stick_pwm(pwm, servo)
 
     def act(self, t: float) -> None:
         if self.peer is None:
             return
-        if t >= self.next_heartbeat_s:
-            self.next_heartbeat_s = t + 1.0
-            self._send(mavlink.MAVLink_heartbeat_message(
-                mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
-        first = not self.setup_sent
-        if first:
-            self.setup_sent = True
-            self._send(mavlink.MAVLink_param_request_list_message(1, 1))
-            for mid in _FAST_STREAMS:
-                self._send(mavlink.MAVLink_command_long_message(
-                    1, 1, _CMD_SET_MESSAGE_INTERVAL, 0, mid, 1e6 / self.rate_hz, 0, 0, 0, 0, 0))
-            self._send(mavlink.MAVLink_command_long_message(
-                1, 1, _CMD_DO_SET_MODE, 0, 1, _MANUAL, 0, 0, 0, 0, 0))
-        elif self.mode != _MANUAL and t >= self.next_mode_retry_s:  # retry, as a GCS does
+        first = self._keep_link(t, _MANUAL)
+        if not first and self.mode != _MANUAL and t >= self.next_mode_retry_s:  # retry, as a GCS does
             self.next_mode_retry_s = t + 1.0
-            self._send(mavlink.MAVLink_command_long_message(
-                1, 1, _CMD_DO_SET_MODE, 0, 1, _MANUAL, 0, 0, 0, 0, 0))
+            self._set_mode(_MANUAL)
         if not first and t + 1e-9 < self.next_setpoint_s:
             return
         self.next_setpoint_s = t + 1.0 / SETPOINT_HZ
         s = self.state
         aileron = float(np.clip(-1.5 * s.get("phi", 0.0) - 0.3 * s.get("p", 0.0), -0.5, 0.5))
-        ch = [0] * 8
-        ch[0] = round(1500 + 400 * aileron)
-        ch[1] = self._elevator_stick(t)
-        ch[2] = self.thr_pwm
-        ch[3] = 1500
         # RC channels 1-4 are roll, pitch, throttle, yaw (RCMAP defaults); 65535 = unchanged
-        chans = [ch[0], ch[1], ch[2], ch[3]] + [65535] * 4
+        chans = [round(1500 + 400 * aileron), self._elevator_stick(t), self.thr_pwm, 1500] + [65535] * 4
         self._send(mavlink.MAVLink_rc_channels_override_message(1, 1, *chans))
 
 

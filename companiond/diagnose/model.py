@@ -173,7 +173,8 @@ _EFFECT_COLUMNS = (
     ("airspeed_sensor_scale", None, "gain", "pitot_gain", 1.0, 1e-6),
 )
 #: Columns the actuator chain reads (lag, delay, effectiveness, offset, and the onset).
-_ACTUATOR_COLUMNS = [_IDX[c] for _, _, _, c, _, _ in _EFFECT_COLUMNS[:15]] + [_IDX["onset"]]
+_ACTUATOR_COLUMNS = [_IDX[c] for _, _, _, c, _, _ in _EFFECT_COLUMNS
+                     if c.startswith(("tau_", "delay_", "gain_", "offset_"))] + [_IDX["onset"]]
 _TAU_COLUMNS = [_IDX[f"tau_{c}"] for c in _CH]
 _DELAY_COLUMNS = [_IDX[f"delay_{c}"] for c in _CH]
 _ACTUATOR_EFFECTS = ("actuator_lag", "actuator_delay", "control_effectiveness", "control_offset")

@@ -305,15 +305,8 @@ def air_velocity_ned(x: np.ndarray, R: np.ndarray | None = None) -> np.ndarray:
 
 def gust_decay(x: np.ndarray, dt: float, params, R: np.ndarray | None = None) -> float:
     """Gauss-Markov decay ``exp(-dt / tau)`` of the gust over ``dt``, ``tau = L / Va`` [-]."""
-    if R is None:
-        R = _R_ned_b(x[Q_])
-    # air_velocity_ned in scalars (the predict's hot path: ~4x faster than on 3-vectors)
-    (r00, r01, _), (r10, r11, _), (r20, r21, _) = R.tolist()
-    vn, ve, vd, wn, we, gu, gv = x[3], x[4], x[5], x[16], x[17], x[20], x[21]
-    un = vn - wn - r00 * gu - r01 * gv
-    ue = ve - we - r10 * gu - r11 * gv
-    ud = vd - r20 * gu - r21 * gv
-    va = max(math.sqrt(un * un + ue * ue + ud * ud), params.min_flight_speed_m_s)
+    u = air_velocity_ned(x, R)  # predict() has its own scalar copy (its hot path)
+    va = max(math.sqrt(u @ u), params.min_flight_speed_m_s)
     return math.exp(-dt * va / params.gust_length_m)
 
 

@@ -135,6 +135,7 @@ class EstimatorState:
     #: ``params.airspeed_ref_time_s`` [m/s]: where the pitot scale's Jacobian is taken
     #: (ekf.update_airspeed); NaN until the first accepted reading
     airspeed_ref_m_s: float = math.nan
+    airspeed_ref_s: float = math.nan  # time of the reading airspeed_ref_m_s last took in [s]
     heading_fused_s: float = -math.inf
     mag_fused_s: float = -math.inf  # last accepted compass heading [s]
     mag_tested_s: float = -math.inf  # last compass heading tested against the gate [s]
@@ -674,23 +675,21 @@ def _airspeed_step(state: EstimatorState, sample: VfrHud, params: EkfParams) -> 
             since = sample.time_s
         dead = state.pitot_dead or sample.time_s - since >= params.pitot_dead_after_s
         return _count(replace(state, pitot_bad_since_s=since, pitot_dead=dead), "airspeed:dead")
-    last = state.last_time.get("airspeed_ref", math.nan)
     x, P, inn = ekf.update_airspeed(state.x, state.P, sample.airspeed_m_s, params.airspeed_noise,
                                     chi2_gate(params.airspeed_gate, 1), state.airspeed_ref_m_s)
     if inn.accepted:
         # the slow mean of the true airspeed (ekf.update_airspeed): an exponential mean of
         # the corrected reading with the time constant airspeed_ref_time_s
         corrected = sample.airspeed_m_s / float(x[18])
-        ref = state.airspeed_ref_m_s
-        if math.isfinite(ref) and math.isfinite(last) and sample.time_s > last:
+        ref, last = state.airspeed_ref_m_s, state.airspeed_ref_s
+        if not math.isfinite(ref):
+            ref = corrected
+        elif sample.time_s > last:
             ref += (corrected - ref) * -math.expm1(-(sample.time_s - last)
                                                    / params.airspeed_ref_time_s)
-        elif not math.isfinite(ref):
-            ref = corrected
         return _count(replace(state, x=x, P=P, innovation=inn, pitot_dead=False,
                               pitot_bad_since_s=math.nan, airspeed_ref_m_s=ref,
-                              last_time=_with_time(state, "airspeed_ref", sample.time_s)),
-                      "airspeed:accepted")
+                              airspeed_ref_s=sample.time_s), "airspeed:accepted")
     return _count(replace(state, innovation=inn), "airspeed:nis")
 
 
