@@ -225,7 +225,7 @@ class Profiler:
                 r1 = rusage(resource.RUSAGE_THREAD)
                 self.handles.append((t0, t1, _describe(handle._callback),
                                      time.thread_time() - c0, r1.ru_minflt - r0.ru_minflt,
-                                     r1.ru_nivcsw - r0.ru_nivcsw))
+                                     r1.ru_nivcsw - r0.ru_nivcsw, r1.ru_nvcsw - r0.ru_nvcsw))
         self._orig_run = orig_run
         asyncio.events.Handle._run = _run
         # sub-steps of the cycle
@@ -386,6 +386,10 @@ class Profiler:
         for i in slow[:10]:
             c = cyc[i]
             top = sorted(c["parts"].items(), key=lambda kv: -kv[1])[:3]
+            mine = next((h for h in self.handles if h[0] <= c["rx"] <= h[1]), None)
+            if mine is not None:
+                print(f"        its datagram callback: wall {1e3 * (mine[1] - mine[0]):.2f} ms, CPU "
+                      f"{1e3 * mine[3]:.2f} ms, preemptions {mine[5]}, voluntary waits {mine[6]}")
             print(f"      {lat[i]:6.2f} = {1e3*(c['pick']-c['rx']):5.2f} | "
                   f"{1e3*(c['ekf_end']-c['pick']):5.2f} | {1e3*(c['start']-c['ekf_end']):5.2f} | "
                   f"{1e3*(c['end']-c['start']):5.2f} | {1e3*(c['send_end']-c['end']):5.2f}  "
@@ -510,10 +514,114 @@ async def _measure(rate_hz: float, seconds: float, data_dir: Path, profile: bool
     return {"cycle_cpu_p50_ms": cpct(0.5), "cycle_cpu_p99_ms": cpct(0.99),
             "rate_hz": rate_hz, "setpoint_hz": sent / wall, "p50_ms": pct(0.5),
             "p99_ms": pct(0.99), "max_ms": lat[-1] * 1e3 if lat.size else math.nan,
+            "over_2ms": float(np.mean(lat > 2e-3)) if lat.size else math.nan,
             "hist_p50_ms": run_p50 * 1e3, "hist_p99_ms": run_p99 * 1e3,
             "cpu_share": cpu / wall, **_memory_mb(), "steal": steal, "load": load,
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
-            "engaged_at_end": engaged == "engaged", "cycles": len(lat), "events": events}
+            "engaged_at_end": engaged == "engaged", "cycles": len(lat), "events": events,
+            "latencies_s": lat}
+
+
+def _percentiles_ms(latencies_s) -> tuple[float, float, float]:
+    """(p50, p99 [ms], share over 2 ms) by nearest rank, as ``LatencyStats.quantiles``."""
+    import numpy as np
+
+    lat = np.sort(np.asarray(latencies_s)) * 1e3
+    n = lat.size
+    if not n:
+        return math.nan, math.nan, math.nan
+    return (float(lat[min(n - 1, math.ceil(0.5 * n) - 1)]),
+            float(lat[min(n - 1, math.ceil(0.99 * n) - 1)]), float(np.mean(lat > 2.0)))
+
+
+def _calibrated_work(work_s: float):
+    """A fixed amount of pure-Python computation taking about ``work_s`` of an undisturbed
+    core: a fixed iteration count (calibrated by the fastest of several trials), not a
+    spin on a clock, so that a stall of the CPU lengthens it as it lengthens a cycle."""
+    def spin(n: int) -> float:
+        acc = 0.0
+        for i in range(n):
+            acc += i * 0.5
+        return acc
+
+    n = 20000
+    best = min(_timed_once(spin, n) for _ in range(15))
+    n_work = max(1, round(n * work_s / best))
+    return lambda: spin(n_work)
+
+
+def _timed_once(fn, *args) -> float:
+    t0 = time.perf_counter()
+    fn(*args)
+    return time.perf_counter() - t0
+
+
+async def _baseline(rate_hz: float, seconds: float, data_dir: Path, work_s: float,
+                    sim_niceness: int = 0, fifo: int = 0) -> dict[str, float]:
+    """The same run's yardstick for the daemon's latency tail: this machine's.
+
+    The same simulator process, the same link (``hal.links.MavlinkLink``: decode, queue,
+    tlog, the same stream requests as the daemon), and on each ATTITUDE a fixed computation
+    of ``work_s`` (the daemon's median cycle CPU time) followed by a real SET_ATTITUDE_TARGET
+    ``sendto``. The vehicle stays out of GUIDED, so ArduPlane ignores the setpoints. What this
+    program's latency does beyond its median is the machine's doing (the hypervisor, other
+    processes, interrupts), not the daemon's code: the daemon's tail is judged against it.
+    """
+    import os
+
+    import numpy as np
+
+    from companiond.config import ControlConfig, DaemonConfig, VehicleConfig
+    from companiond.control import AttitudeSetpoint
+    from companiond.daemon import requested_streams, tlog_path
+    from hal.links import LinkConfig, open_link
+    from hal.samples import Attitude
+
+    port = _free_udp_port()
+    config = DaemonConfig(
+        vehicle=VehicleConfig(link=f"udpin:127.0.0.1:{port}", name="bench", stream_rate_hz=rate_hz),
+        control=ControlConfig(rate_hz=rate_hz))
+    loop_rate = 100 if rate_hz > 40 else 50
+    sim = mp.get_context("spawn").Process(
+        target=_sim_process, args=(port, _free_udp_port(), loop_rate, seconds + 60.0, sim_niceness),
+        daemon=True)
+    work = _calibrated_work(work_s)
+    setpoint = AttitudeSetpoint(roll_rad=0.1, pitch_rad=0.05, thrust=0.5, valid_until_s=math.inf)
+    latency: list[float] = []
+    async with open_link(config.vehicle.link, LinkConfig(tlog_path=str(tlog_path(data_dir)))) as link:
+        sim.start()
+        if fifo:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(fifo))
+        # No collector passes over the benchmark's heap while measuring: the daemon keeps
+        # them out of its cycles (manage_gc), and the yardstick is of the machine, not of GC.
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+        try:
+            await link.wait_vehicle(30.0)
+            await link.request_streams(requested_streams(config))
+            t_start = time.monotonic() + 3.0  # settle, as the daemon's measurement does
+            t_end = t_start + seconds
+            async for sample in link.samples():
+                if type(sample) is not Attitude:
+                    continue
+                work()
+                await link.send(setpoint)
+                now = link.clock()
+                if now >= t_start:
+                    latency.append(now - sample.received_s)
+                if now >= t_end:
+                    break
+        finally:
+            gc.enable()
+            gc.unfreeze()
+            if fifo:
+                os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+            sim.terminate()
+            sim.join(5.0)
+    p50, p99, over = _percentiles_ms(latency)
+    return {"p50_ms": p50, "p99_ms": p99, "over_2ms": over, "samples": len(latency),
+            "latencies_s": np.asarray(latency)}
 
 
 async def _process_memory(seconds: float, data_dir: Path) -> dict[str, float]:
@@ -582,6 +690,8 @@ async def _demo(out: Path, speedup: float, duration_s: float) -> tuple[float, fl
 def main() -> None:
     import logging
 
+    import numpy as np
+
     logging.getLogger("companiond").addHandler(logging.NullHandler())
     logging.getLogger("companiond").propagate = False
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -602,6 +712,13 @@ def main() -> None:
     parser.add_argument("--fifo", type=int, default=0, metavar="PRIO",
                         help="run the daemon's event-loop thread SCHED_FIFO at this priority "
                              "(as CPUSchedulingPolicy=fifo in a systemd unit would; needs root)")
+    parser.add_argument("--baseline-seconds", type=float, default=None, metavar="S",
+                        help="after each rate, the machine's yardstick for S seconds (default: "
+                             "as --seconds; 0: skip): the same link and simulator, a fixed "
+                             "computation of the daemon's median cycle CPU per sample")
+    parser.add_argument("--repeats", type=int, default=2, metavar="N",
+                        help="alternate daemon and yardstick N times per rate and pool them "
+                             "(default 2: the machine's own tail changes from minute to minute)")
     parser.add_argument("--process", action="store_true",
                         help="print the memory of a real `companiond run` process in flight")
     parser.add_argument("--imports", action="store_true",
@@ -615,6 +732,8 @@ def main() -> None:
     parser.add_argument("--proof-out", type=Path, default=Path("guidance-proof"),
                         help="folder for the proof's plots and logs (default: %(default)s)")
     args = parser.parse_args()
+    if args.baseline_seconds is None:
+        args.baseline_seconds = args.seconds
     if args.stub_scipy_stats:
         _stub_scipy_stats()
     if args.imports:
@@ -641,21 +760,40 @@ def main() -> None:
         print("  rate   setpoints   p50 [ms]   p99 [ms]   max [ms]   CPU [% of a core]   "
               "VmRSS [MB] (peak) = RssAnon + RssFile")
         for rate in args.rates:
-            r = asyncio.run(_measure(rate, args.seconds, tmp / f"r{rate:g}", args.profile,
-                                     args.keep_gcs, sim_niceness, args.fifo))
-            print(f"  {rate:4.0f}   {r['setpoint_hz']:6.1f} Hz   {r['p50_ms']:7.3f}    "
-                  f"{r['p99_ms']:7.3f}    {r['max_ms']:7.2f}        {100 * r['cpu_share']:5.1f}"
-                  f"            {r['rss_mb']:5.1f} ({r['peak_rss_mb']:.1f}) = "
-                  f"{r['rss_anon_mb']:.1f} + {r['rss_file_mb']:.1f}"
-                  f"{'' if r['engaged_at_end'] else '   (stood down!)'}")
-            if not r["engaged_at_end"]:
-                print("         last events: " + "; ".join(r["events"]))
-            print(f"         CPU time of the cycle itself (gates, guidance, control, envelope): "
-                  f"p50 {r['cycle_cpu_p50_ms']:.3f} ms, p99 {r['cycle_cpu_p99_ms']:.3f} ms; "
-                  f"the daemon's own histogram: p50 {r['hist_p50_ms']:.3f}, "
-                  f"p99 {r['hist_p99_ms']:.3f} ms")
-            print(f"         machine while measuring: load average {r['load']:.1f} on "
-                  f"{os.cpu_count()} cores, CPU steal {100 * r['steal']:.1f} %")
+            pooled_daemon, pooled_yard = [], []
+            for rep in range(args.repeats):
+                r = asyncio.run(_measure(rate, args.seconds, tmp / f"r{rate:g}-{rep}", args.profile,
+                                         args.keep_gcs, sim_niceness, args.fifo))
+                pooled_daemon.append(r["latencies_s"])
+                print(f"  {rate:4.0f}   {r['setpoint_hz']:6.1f} Hz   {r['p50_ms']:7.3f}    "
+                      f"{r['p99_ms']:7.3f}    {r['max_ms']:7.2f}        {100 * r['cpu_share']:5.1f}"
+                      f"            {r['rss_mb']:5.1f} ({r['peak_rss_mb']:.1f}) = "
+                      f"{r['rss_anon_mb']:.1f} + {r['rss_file_mb']:.1f}"
+                      f"{'' if r['engaged_at_end'] else '   (stood down!)'}")
+                if not r["engaged_at_end"]:
+                    print("         last events: " + "; ".join(r["events"]))
+                print(f"         CPU time of the cycle itself (gates, guidance, control, envelope): "
+                      f"p50 {r['cycle_cpu_p50_ms']:.3f} ms, p99 {r['cycle_cpu_p99_ms']:.3f} ms; "
+                      f"the daemon's own histogram: p50 {r['hist_p50_ms']:.3f}, "
+                      f"p99 {r['hist_p99_ms']:.3f} ms")
+                print(f"         machine while measuring: load average {r['load']:.1f} on "
+                      f"{os.cpu_count()} cores, CPU steal {100 * r['steal']:.1f} %")
+                if args.baseline_seconds > 0:
+                    work_s = r["cycle_cpu_p50_ms"] * 1e-3
+                    b = asyncio.run(_baseline(rate, args.baseline_seconds, tmp / f"b{rate:g}-{rep}",
+                                              work_s, sim_niceness, args.fifo))
+                    pooled_yard.append(b["latencies_s"])
+                    print(f"         then the machine's yardstick (same sim, same link, a fixed "
+                          f"{1e3 * work_s:.2f} ms computation per ATTITUDE): p50 {b['p50_ms']:.3f} "
+                          f"p99 {b['p99_ms']:.3f} ms, {100 * b['over_2ms']:.2f} % over 2 ms "
+                          f"(daemon: {100 * r['over_2ms']:.2f} %)")
+            if pooled_yard:
+                d = _percentiles_ms(np.concatenate(pooled_daemon))
+                y = _percentiles_ms(np.concatenate(pooled_yard))
+                print(f"  {rate:4.0f} Hz pooled over {args.repeats} alternating runs: daemon p50 "
+                      f"{d[0]:.3f} p99 {d[1]:.3f} ms ({100 * d[2]:.2f} % over 2 ms); yardstick p50 "
+                      f"{y[0]:.3f} p99 {y[1]:.3f} ms ({100 * y[2]:.2f} %); daemon / yardstick "
+                      f"p50 {d[0] / y[0]:.2f}x, p99 {d[1] / y[1]:.2f}x")
         print("  RssFile is pages of mapped files (libraries' code: shared, evictable); the "
               "target is on VmRSS.")
         print("  targets: p99 < 2 ms, RSS < 100 MB.  Machine load now: "
