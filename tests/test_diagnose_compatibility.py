@@ -277,3 +277,36 @@ def test_sitl_tlog_airspeed_gain_and_wind_match_the_known_answer(sitl_flight):
     assert math.hypot(wn + 4 * math.cos(math.radians(30)), we + 4 * math.sin(math.radians(30))) < 1.0
     # EKF-consistent IMU: no accelerometer or gyro claim
     assert not any(f["significant"] for f in res.findings if f["target"] in ("accelerometer", "gyro"))
+
+
+def _pitch_equivalent_mrad(res) -> float:
+    """The pitch offset the accelerometer finding states (true minus logged) [mrad]."""
+    import re
+
+    acc = next(f for f in res.findings if f["target"] == "accelerometer")
+    m = re.search(r"off by ([+-][0-9.]+) \+- ([0-9.]+) mrad in pitch", acc["explanation"])
+    assert m, acc["explanation"]
+    return float(m.group(1))
+
+
+def test_a_pitch_offset_of_the_logged_attitude_reads_as_an_x_accelerometer_bias():
+    """The logged pitch 10 mrad above the true one, truthful accelerometers: to the kinematics
+    that is b_x = g d_pitch (K&M ch. 10's model has no attitude offset, and none can be
+    separated from a bias in near-1 g flight); the finding says so in mrad."""
+    sig = synthetic(4)
+    cols = dict(sig.columns)
+    cols["theta"] = cols["theta"] + 0.010
+    res = compatibility_findings(
+        Signals(source="pitch-offset", time_s=sig.time_s, columns=cols, modes=[], params={},
+                servo_map=None, servo_map_source="", rate_hz=RATE_HZ, message_counts={}),
+        strict=True)
+    assert res.estimates["b_ax"] == pytest.approx(-0.010 * AF.environment.gravity, abs=0.03)
+    assert _pitch_equivalent_mrad(res) == pytest.approx(-10.0, abs=3.0)
+
+
+def test_sitl_ekf_pitch_error_is_seen_as_the_x_bias(sitl_flight):
+    """SITL's accelerometers are unbiased; EKF3's pitch is 3.8 mrad above SITL's truth on
+    average after take-off (SIMSTATE, read by the test author only). The check's x bias,
+    read as a pitch offset, is that error."""
+    res = compatibility_findings(load_signals(sitl_flight), max_windows=4, strict=True)
+    assert -7.0 < _pitch_equivalent_mrad(res) < -2.0

@@ -998,10 +998,34 @@ def _sentence(target, claims, broken, quiet, held, res, wind) -> str:
         parts.append(f"Other axes within their noise: {'; '.join(quiet)}.")
     if held:
         parts.append(" ".join(h[0].upper() + h[1:] + "." for h in held))
+    if target == "accelerometer" and "b_ax" in res.estimates and "b_ay" in res.estimates:
+        parts.append(_tilt_equivalent(res))
     if target in ("alpha", "beta") and "wind_n" in res.estimates:
         parts.append("ArduPilot's AOA message computes alpha and beta from the EKF velocity and "
                      "wind, so this includes the EKF wind's departure from one steady wind.")
     return " ".join(parts)
+
+
+def _tilt_equivalent(res: CompatibilityResult) -> str:
+    """The x/y accelerometer biases read as an offset of the logged attitude (one sentence).
+
+    With the true attitude ``R_ned_b exp([d x])`` and unbiased accelerometers, the
+    reconstruction ``R_ned_b (f_m - b)`` matches when ``b = -d x f_m``; in flight near one
+    g (``f_m ~ (0, 0, -g)``) that is ``b_x = g d_pitch``, ``b_y = -g d_roll``. The two differ
+    only through the load factor, so a recording rarely tells them apart (on the SITL flight
+    the fitted pitch offset and ``b_x`` correlate at -0.997). An EKF makes its attitude
+    consistent with its own accelerometer-bias estimate, so on a log this is as likely the
+    EKF's tilt error as a sensor bias (on SITL, whose accelerometers are unbiased, it is
+    the EKF's: -4.7 mrad here, -3.8 mrad mean pitch error against SITL's truth).
+    """
+    bx, by = res.estimates["b_ax"], res.estimates["b_ay"]
+    sx, sy = res.sigma.get("b_ax", float("nan")), res.sigma.get("b_ay", float("nan"))
+    return (f"To the kinematics the x/y biases are the same as the logged attitude being off by "
+            f"{1e3 * bx / GRAVITY:+.1f} +- {1e3 * sx / GRAVITY:.1f} mrad in pitch and "
+            f"{-1e3 * by / GRAVITY:+.1f} +- {1e3 * sy / GRAVITY:.1f} mrad in roll (true minus "
+            "logged; only a changing load factor separates the two, and an autopilot's EKF "
+            "tilts its attitude to agree with its own accelerometer-bias estimate): the "
+            "attitude is not corrected for it.")
 
 
 # --- from a recording ---------------------------------------------------------------------------

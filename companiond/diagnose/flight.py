@@ -11,6 +11,12 @@ Theory of operation
    reported and the airspeed channel is dropped (never turned into an effect).
 5. Find the airborne segments: moving faster than a third of the cruise speed, above the
    lowest altitude of the flight, not on a gap.
+6. Measure the IMU stream's time skew against the attitude stream from the data
+   (:func:`imu_attitude_skew`: ArduPilot's gyro/accelerometer low-pass filters delay the
+   logged rates, 11.4 ms on SITL, while its EKF's attitude is on time) and, when it is
+   resolved and matters, move the gyros and accelerometers onto the attitude's time base;
+   the notes say so. The logged attitude itself is never corrected: an EKF tilt error is,
+   to the kinematics, an accelerometer bias (compatibility.py says which).
 
 The result, :class:`Flight`, carries :class:`~companiond.diagnose.model.FlightArrays` plus the
 airborne mask, the autopilot's own wind estimate when present (evidence, not truth), the
@@ -30,11 +36,15 @@ from companiond.diagnose.model import OUTPUT_CHANNELS, FlightArrays
 from companiond.model.airframe import Airframe, servo_map_from_params, surfaces_from_pwm
 from companiond.model.frames import ned_from_geodetic
 
-__all__ = ["Flight", "RecordingUnusable", "flight_from_series", "load_flight", "noise_floor"]
+__all__ = [
+    "Flight", "ImuSkew", "RecordingUnusable", "flight_from_series", "imu_attitude_skew", "load_flight",
+    "noise_floor", "shift_signals",
+]
 
 _GAP_S = 1.0  # [s] longer holes in the attitude stream split the flight (no interpolation)
 _MAX_RATE_HZ = 50.0
 _MIN_RATE_HZ = 2.0
+_IMU_KEYS = ("p", "q", "r", "ax", "ay", "az")  # the streams shifted by a measured IMU skew
 _MIN_DURATION_S = 5.0  # two 3-s windows at least (a UAV-ART doublet lasts 5-11 s)
 
 
@@ -154,6 +164,279 @@ def noise_floor(y: np.ndarray, dt: float) -> float:
     return float(mad / math.sqrt(20.0))
 
 
+# --- IMU / attitude time skew ------------------------------------------------------------------
+
+_SKEW_MIN_S = 1e-3  # [s] a skew below this (or a tenth of a sample) moves nothing visible
+_SKEW_MIN_SAMPLE = 0.1  # ... a tenth of the faster stream's period (the grid's, at most)
+#: the shift must move the gyro stream by more than this many times its white noise (RMS
+#: over the intervals used): a smaller change is invisible to any fit of the rates
+_SKEW_MIN_EFFECT = 1.0
+#: ... and explain at least this share of the gyro-attitude mismatch (RMS). On the
+#: generator's flights (2 mrad of white attitude noise at 50 Hz, attitude and rates from one
+#: state) +2 to +6 ms is "resolved" yet moves the mismatch by 0.1 %, and applying it on
+#: the 22 of 50 where it exceeds the gyro noise cost a detection (39/40 -> 38/40) and
+#: doubled the actuator-delay errors; SITL: 81 %, JSBSim: 97 %, a real Copter log: 45 %
+_SKEW_MIN_GAIN = 0.05
+#: a skew is applied only beyond this many jackknife standard deviations (with 9 degrees of
+#: freedom in the jackknife, 4 sigma is a false alarm in about 1 flight in 300)
+_SKEW_SIGMAS = 4.0
+_SKEW_BLOCKS = 10  # contiguous blocks of the jackknife
+_SKEW_MIN_INTERVALS = 200  # attitude updates (airborne, no gap) needed to measure a skew
+_SKEW_HELD = 0.2  # beyond this fraction of repeated attitude samples the stream was resampled
+_SKEW_MAX_PITCH = 1.2  # [rad] Euler kinematics are ill-conditioned beyond this
+
+
+@dataclass(frozen=True, slots=True)
+class ImuSkew:
+    """Time skew of the IMU stream (gyros, accelerometers) against the attitude stream.
+
+    ``skew_s`` > 0: an IMU sample stamped ``t`` describes the attitude stream's instant
+    ``t - skew_s`` (the IMU lags). ``sigma_s`` is the jackknife standard deviation over
+    contiguous blocks (robust to coloured residuals); ``rms_*`` the RMS mismatch between the
+    gyro and the attitude's own rates at zero skew and at ``skew_s`` [rad/s].
+    """
+
+    skew_s: float
+    sigma_s: float
+    resolved: bool
+    intervals: int
+    rms_zero_rad_s: float
+    rms_skew_rad_s: float
+    search_s: float
+    reason: str = ""
+    held_fraction: float = 0.0  # attitude samples that repeat the previous one (a resampled log)
+    effect_rad_s: float = float("nan")  # RMS change of the gyros' interval means by the shift
+    gyro_noise_rad_s: float = float("nan")  # the gyros' white noise (third differences)
+
+
+def _integral_linear(t: np.ndarray, y: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Integral from ``t[0]`` to ``x`` of the piecewise-linear interpolant of ``y(t)``.
+
+    t : (M,) increasing [s]; y : (M, C); x : (...) points inside [t[0], t[-1]] [s].
+    Returns (..., C) [unit of y times s], exact for the interpolant (no second sampling).
+    """
+    seg = 0.5 * (y[1:] + y[:-1]) * np.diff(t)[:, None]
+    cum = np.concatenate([np.zeros((1, y.shape[1])), np.cumsum(seg, axis=0)])
+    i = np.clip(np.searchsorted(t, x, side="right") - 1, 0, t.size - 2)
+    h = (x - t[i])[..., None]
+    slope = (y[i + 1] - y[i]) / (t[i + 1] - t[i])[..., None]
+    return cum[i] + y[i] * h + 0.5 * slope * h**2
+
+
+def _body_rates_between(t: np.ndarray, euler: np.ndarray) -> np.ndarray:
+    """Mean body rates over each interval of an attitude stream [rad/s], (K-1, 3).
+
+    The forward difference of the 3-2-1 Euler angles over ``[t_k, t_k+1]`` is the mean Euler
+    rate there; mapped to body axes at the interval's mid attitude (Stevens & Lewis,
+    *Aircraft Control and Simulation*, 3rd ed., eq. 1.4-4 inverted).
+    """
+    dt = np.diff(t)
+    d = np.diff(euler, axis=0)
+    d[:, 2] = (d[:, 2] + np.pi) % (2.0 * np.pi) - np.pi  # heading across +-pi
+    phid, thd, psid = (d / dt[:, None]).T
+    phi = euler[:-1, 0] + 0.5 * d[:, 0]
+    th = euler[:-1, 1] + 0.5 * d[:, 1]
+    return np.column_stack([
+        phid - np.sin(th) * psid,
+        np.cos(phi) * thd + np.sin(phi) * np.cos(th) * psid,
+        -np.sin(phi) * thd + np.cos(phi) * np.cos(th) * psid,
+    ])
+
+
+def imu_attitude_skew(t_att_s: np.ndarray, euler: np.ndarray, t_imu_s: np.ndarray,
+                      omega_m_b: np.ndarray, search_s: float | None = None,
+                      select: tuple[np.ndarray, np.ndarray] | None = None) -> ImuSkew:
+    """Measure the time skew of a gyro stream against an attitude stream, from the data.
+
+    The attitude's own rate over each of its sampling intervals, ``E(Theta_mid) dTheta/dt``,
+    is the mean body rate over that interval; the gyros' mean over the same interval, shifted
+    by a trial skew ``tau``, is the exact integral of their linear interpolant. The skew is
+    the ``tau`` that minimises the squared difference (one constant gyro bias per axis
+    fitted alongside), found on a grid and refined with a parabola: sub-sample resolution
+    at any rate of either stream, irregular stamps and gaps included (an interval across a
+    gap of either stream is not used). Its standard deviation is the jackknife over
+    contiguous blocks of the flight (Efron & Tibshirani, *An Introduction to the
+    Bootstrap*, 1993, ch. 11), which does not assume white residuals.
+
+    Parameters
+    ----------
+    t_att_s, euler : attitude stream, (K,) [s] and (K, 3) phi, theta, psi [rad].
+    t_imu_s, omega_m_b : gyro stream, (M,) [s] and (M, 3) [rad/s].
+    search_s : largest skew searched [s]; default 0.1 s or 1.5 attitude periods, at most 0.5 s.
+    select : ``(t_s, mask)``: only attitude intervals whose middle falls where ``mask`` is
+        true (the airborne part: an EKF aligning on the ground moves its attitude without
+        any rotation).
+
+    Intervals whose mismatch exceeds 6 robust standard deviations on any axis at the first
+    estimate (EKF resets and realignments) are left out and the skew is measured again.
+
+    Returns
+    -------
+    ImuSkew
+        ``resolved`` when the skew exceeds ``_SKEW_SIGMAS`` jackknife sigmas, 1 ms and a
+        tenth of the faster stream's period, moves the gyros by more than their white noise
+        (``_SKEW_MIN_EFFECT``), explains 5 % of the RMS mismatch (``_SKEW_MIN_GAIN``), is not
+        on the edge of the search and the attitude stream was not
+        resampled (held values); the note and the shift need ``resolved``.
+    """
+    def fail(reason, search=float("nan")):
+        return ImuSkew(0.0, float("nan"), False, 0, float("nan"), float("nan"), search, reason,
+                       held)
+
+    held = 0.0
+
+    ta = np.asarray(t_att_s, float)
+    ea = np.asarray(euler, float)
+    ok = np.isfinite(ta) & np.all(np.isfinite(ea), axis=1)
+    ta, ea = ta[ok], ea[ok]
+    order = np.argsort(ta, kind="stable")
+    ta, ea = ta[order], ea[order]
+    keep = np.concatenate([[True], np.diff(ta) > 0])
+    ta, ea = ta[keep], ea[keep]
+    # a stream a reader resampled holds its values: its updates are where they change, known
+    # only to within the resampling step (the skew is measured, never applied)
+    keep = np.concatenate([[True], np.any(np.diff(ea, axis=0) != 0, axis=1)])
+    held = 1.0 - float(np.mean(keep)) if keep.size else 0.0
+    ta, ea = ta[keep], ea[keep]
+    tg = np.asarray(t_imu_s, float)
+    wg = np.asarray(omega_m_b, float)
+    ok = np.isfinite(tg) & np.all(np.isfinite(wg), axis=1)
+    tg, wg = tg[ok], wg[ok]
+    order = np.argsort(tg, kind="stable")
+    tg, wg = tg[order], wg[order]
+    keep = np.concatenate([[True], np.diff(tg) > 0])
+    tg, wg = tg[keep], wg[keep]
+    keep = np.concatenate([[True], np.any(np.diff(wg, axis=0) != 0, axis=1)])
+    tg, wg = tg[keep], wg[keep]
+    if ta.size < _SKEW_MIN_INTERVALS or tg.size < _SKEW_MIN_INTERVALS:
+        return fail("too few attitude or gyro samples")
+    dta = np.diff(ta)
+    dtg = np.diff(tg)
+    period_a = float(np.median(dta))
+    period_g = float(np.median(dtg))
+    if search_s is None:
+        search_s = min(0.5, max(0.1, 1.5 * period_a))
+    # intervals of the attitude stream: no attitude gap, well inside the gyro stream, no gyro
+    # gap within reach of any trial skew, not near +-90 deg pitch
+    a, b = ta[:-1], ta[1:]
+    use = dta <= 2.5 * period_a
+    use &= (a - search_s > tg[0]) & (b + search_s < tg[-1])
+    wide = np.flatnonzero(dtg > 2.5 * period_g)
+    if wide.size:
+        lo = np.searchsorted(tg[wide + 1], a - search_s, side="right")  # first gap ending after
+        hit = lo < wide.size
+        hit[hit] = tg[wide[lo[hit]]] < b[hit] + search_s
+        use &= ~hit
+    use &= np.abs(ea[:-1, 1]) < _SKEW_MAX_PITCH
+    if select is not None:
+        ts, ms = np.asarray(select[0], float), np.asarray(select[1], bool)
+        j = np.clip(np.searchsorted(ts, 0.5 * (a + b)), 0, ts.size - 1)
+        use &= ms[j] & (np.abs(ts[j] - 0.5 * (a + b)) <= 2.0 * max(period_a, float(np.median(np.diff(ts)))))
+    w_att = _body_rates_between(ta, ea)
+    idx = np.flatnonzero(use)
+    if idx.size < _SKEW_MIN_INTERVALS:
+        return fail(f"{idx.size} usable attitude intervals", search_s)
+    a_all, b_all, w_all = a[idx], b[idx], w_att[idx]
+    first = _skew_fit(tg, wg, a_all, b_all, w_all, search_s, period_a, period_g)
+    out = first
+    if math.isfinite(first.sigma_s):
+        g = (_integral_linear(tg, wg, b_all + first.skew_s)
+             - _integral_linear(tg, wg, a_all + first.skew_s)) / (b_all - a_all)[:, None]
+        d = g - w_all
+        med = np.median(d, axis=0)
+        mad = 1.4826 * np.median(np.abs(d - med), axis=0)
+        inlier = np.all(np.abs(d - med) <= 6.0 * np.maximum(mad, 1e-6), axis=1)
+        if np.count_nonzero(inlier) >= _SKEW_MIN_INTERVALS and not np.all(inlier):
+            out = _skew_fit(tg, wg, a_all[inlier], b_all[inlier], w_all[inlier], search_s,
+                            period_a, period_g)
+    if held > _SKEW_HELD and out.resolved:
+        out = dataclasses.replace(out, resolved=False, reason=(
+            f"the attitude stream holds {held:.0%} of its samples (resampled by a reader): its "
+            "update instants are known only to within a resampling step"))
+    return dataclasses.replace(out, held_fraction=held)
+
+
+def _skew_fit(tg, wg, a, b, w_att, search_s, period_a, period_g) -> ImuSkew:
+    """:func:`imu_attitude_skew` on chosen intervals ``[a, b]`` with attitude rates ``w_att``."""
+    idx = np.arange(a.size)
+    span = (b - a)[:, None]
+    blocks = np.minimum((np.arange(idx.size) * _SKEW_BLOCKS) // idx.size, _SKEW_BLOCKS - 1)
+
+    def stats(taus):
+        """Per block sums of the difference and its square, (T, B, 3) each, and counts (B,)."""
+        s1 = np.zeros((taus.size, _SKEW_BLOCKS, 3))
+        s2 = np.zeros_like(s1)
+        for k, tau in enumerate(taus):
+            g = (_integral_linear(tg, wg, b + tau) - _integral_linear(tg, wg, a + tau)) / span
+            d = g - w_att
+            np.add.at(s1[k], blocks, d)
+            np.add.at(s2[k], blocks, d * d)
+        return s1, s2
+
+    n_b = np.bincount(blocks, minlength=_SKEW_BLOCKS).astype(float)
+
+    def cost(s1, s2, mask):
+        """Sum of squares about one bias per axis, over the blocks in ``mask``, (T,)."""
+        S1 = s1[:, mask].sum(axis=1)
+        S2 = s2[:, mask].sum(axis=1)
+        n = n_b[mask].sum()
+        return (S2 - S1**2 / n).sum(axis=1), n
+
+    def argmin_parabola(taus, c):
+        k = int(np.argmin(c))
+        if 0 < k < taus.size - 1:
+            den = c[k - 1] - 2.0 * c[k] + c[k + 1]
+            if den > 0:
+                off = 0.5 * (c[k - 1] - c[k + 1]) / den
+                return float(taus[k] + np.clip(off, -1.0, 1.0) * (taus[1] - taus[0])), k
+        return float(taus[k]), k
+
+    step = min(period_a, period_g) / 4.0
+    coarse = np.arange(-search_s, search_s + 0.5 * step, step)
+    s1, s2 = stats(coarse)
+    everything = np.ones(_SKEW_BLOCKS, bool)
+    c, n_all = cost(s1, s2, everything)
+    tau0, k0 = argmin_parabola(coarse, c)
+    if k0 in (0, coarse.size - 1):
+        zero = float(np.sqrt(cost(*stats(np.array([0.0])), everything)[0][0] / (3 * n_all)))
+        return ImuSkew(tau0, float("nan"), False, idx.size, zero, float(np.sqrt(c[k0] / (3 * n_all))),
+                       search_s, "the best skew is on the edge of the search: not a sampling skew")
+    fine = np.linspace(tau0 - 2 * step, tau0 + 2 * step, 41)
+    fine = np.append(fine, 0.0)
+    s1, s2 = stats(fine)
+    c, _ = cost(s1[:-1], s2[:-1], everything)
+    tau, k = argmin_parabola(fine[:-1], c)
+    jack = []
+    for i in range(_SKEW_BLOCKS):
+        mask = everything.copy()
+        mask[i] = False
+        jack.append(argmin_parabola(fine[:-1], cost(s1[:-1], s2[:-1], mask)[0])[0])
+    jack = np.array(jack)
+    sigma = float(np.sqrt((_SKEW_BLOCKS - 1) / _SKEW_BLOCKS * np.sum((jack - jack.mean()) ** 2)))
+    zero = float(np.sqrt(cost(s1[-1:], s2[-1:], everything)[0][0] / (3 * n_all)))
+    best = float(np.sqrt(max(c[k], 0.0) / (3 * n_all)))
+    floor = max(_SKEW_MIN_S, _SKEW_MIN_SAMPLE * min(period_a, period_g))
+    resolved = abs(tau) > max(floor, _SKEW_SIGMAS * sigma)
+    reason = "" if resolved else (f"{tau * 1e3:+.1f} +- {sigma * 1e3:.2g} ms is within "
+                                  f"{_SKEW_SIGMAS:g} sigma or {floor * 1e3:.2g} ms of zero")
+    # what the shift does to the gyro stream, against the gyros' own white noise
+    moved = ((_integral_linear(tg, wg, b + tau) - _integral_linear(tg, wg, a + tau))
+             - (_integral_linear(tg, wg, b) - _integral_linear(tg, wg, a))) / span
+    effect = float(np.sqrt(np.mean(moved**2)))
+    noise = float(np.sqrt(np.mean([noise_floor(wg[:, j], period_g) ** 2 for j in range(3)])))
+    if resolved and not effect > _SKEW_MIN_EFFECT * noise:
+        resolved = False
+        reason = (f"{tau * 1e3:+.1f} +- {sigma * 1e3:.2g} ms would move the gyros by "
+                  f"{effect * 1e3:.2g} mrad/s RMS, within their noise ({noise * 1e3:.2g} mrad/s)")
+    if resolved and not best <= (1.0 - _SKEW_MIN_GAIN) * zero:
+        resolved = False
+        reason = (f"{tau * 1e3:+.1f} +- {sigma * 1e3:.2g} ms moves the gyro-attitude mismatch "
+                  f"only from {zero * 1e3:.3g} to {best * 1e3:.3g} mrad/s: the attitude's noise "
+                  "dominates it")
+    return ImuSkew(tau, sigma, bool(resolved), int(idx.size), zero, best, search_s, reason,
+                   effect_rad_s=effect, gyro_noise_rad_s=noise)
+
+
 def load_flight(path: str | Path, airframe: Airframe, rate_hz: float | None = None) -> Flight:
     """Read a recording and prepare it for diagnosis.
 
@@ -167,7 +450,11 @@ def load_flight(path: str | Path, airframe: Airframe, rate_hz: float | None = No
         raise RecordingUnusable(f"{path}: no such file")
     series, params, servo_map, signals = _read_signals(path, airframe)
     flight = flight_from_series(str(path), series, params, airframe, rate_hz, servo_map)
-    # the raw signals too, for checks that work on the sensors' own streams (compatibility.py)
+    # the raw signals too, for checks that work on the sensors' own streams (compatibility.py),
+    # on the same time base as the flight (the IMU skew, when one was measured, removed)
+    skew = flight.extra.get("imu_skew")
+    if skew is not None and skew.resolved:
+        signals = shift_signals(signals, skew.skew_s, _IMU_KEYS)
     flight.extra["signals"] = signals
     flight.extra["t_range_s"] = t_range
     if t_range is not None:
@@ -179,6 +466,32 @@ def load_flight(path: str | Path, airframe: Airframe, rate_hz: float | None = No
         flight = dataclasses.replace(flight, airborne=airborne,
                                      notes=(*flight.notes, f"only {t_range[0]:g}-{t_range[1]:g} s used"))
     return flight
+
+
+def shift_signals(signals, skew_s: float, keys=_IMU_KEYS):
+    """``signals`` (hal.recording.Signals) with the ``keys`` streams moved ``skew_s`` earlier.
+
+    A sample stamped ``t`` is restamped ``t - skew_s`` [s]; the grid columns are interpolated
+    again from the native series (NaN outside their span and across their gaps).
+    """
+    native = dict(getattr(signals, "native", None) or {})
+    columns = dict(signals.columns)
+    t_grid = np.asarray(signals.time_s, float)
+    for k in keys:
+        if k not in columns:
+            continue
+        if k in native:
+            t, y = _finite_series(np.asarray(native[k][0], float), np.asarray(native[k][1], float))
+            t = t - skew_s
+            native[k] = (t, y)
+        else:
+            t, y = _finite_series(t_grid, np.asarray(columns[k], float))
+            t = t - skew_s
+        if t.size < 2:
+            continue
+        max_gap = max(1.0, 5.0 * float(np.median(np.diff(t))))
+        columns[k] = _resample(t_grid, t, y, max_gap)[0]
+    return dataclasses.replace(signals, columns=columns, native=native)
 
 
 def split_time_range(path) -> tuple[Path, tuple[float, float] | None]:
@@ -242,6 +555,33 @@ def _fill(y):
         return y
     idx = np.arange(y.size)
     return np.interp(idx, idx[ok], y[ok])
+
+
+def _measure_skew(series, t_grid: np.ndarray, airborne: np.ndarray) -> ImuSkew | None:
+    """:func:`imu_attitude_skew` of a recording's native series (None: no gyro stream)."""
+    if not all(_has(series, k) for k in ("p", "q", "r")):
+        return None
+    t_att, phi = _finite_series(*series["phi"])
+
+    def on(times, key):  # a channel on another channel's stamps (they share one in practice)
+        t, y = _finite_series(*series[key])
+        if t.shape == times.shape and np.array_equal(t, times):
+            return y
+        return np.interp(times, t, np.unwrap(y) if key == "psi" else y, left=np.nan, right=np.nan)
+
+    euler = np.column_stack([phi, on(t_att, "theta"), on(t_att, "psi")])
+    t_imu, p = _finite_series(*series["p"])
+    omega = np.column_stack([p, on(t_imu, "q"), on(t_imu, "r")])
+    return imu_attitude_skew(t_att, euler, t_imu, omega, select=(t_grid, airborne))
+
+
+def _skew_note(skew: ImuSkew) -> str:
+    lag = "lags" if skew.skew_s > 0 else "leads"
+    return (f"the IMU stream (gyros, accelerometers) {lag} the attitude stream by "
+            f"{abs(skew.skew_s) * 1e3:.1f} +- {skew.sigma_s * 1e3:.2g} ms (measured: gyro rates "
+            f"against the attitude's own rates over {skew.intervals} intervals, mismatch "
+            f"{skew.rms_zero_rad_s * 1e3:.2g} -> {skew.rms_skew_rad_s * 1e3:.2g} mrad/s RMS): "
+            "shifted onto the attitude's time base")
 
 
 def flight_from_series(name, series, params, airframe: Airframe, rate_hz=None, servo_map=None) -> Flight:
@@ -347,6 +687,20 @@ def flight_from_series(name, series, params, airframe: Airframe, rate_hz=None, s
             ground = np.nanmedian(alt[still])
             airborne &= np.nan_to_num(alt - ground, nan=0.0) > 3.0
     airborne &= ~gap_any
+
+    # the IMU stream's time skew against the attitude stream, measured on the airborne part
+    skew = _measure_skew(series, t_grid, airborne)
+    imu_unshifted = None
+    if skew is not None and skew.resolved:
+        imu_unshifted = np.column_stack([omega, accel])
+        series = {k: ((t - skew.skew_s, y) if k in _IMU_KEYS else (t, y)) for k, (t, y) in series.items()}
+        omega = np.column_stack([grid(k)[0] for k in ("p", "q", "r")])
+        if all(_has(series, k) for k in ("ax", "ay", "az")):
+            accel = np.column_stack([grid(k)[0] for k in ("ax", "ay", "az")])
+        moved = ~np.all(np.isfinite(omega), axis=1)  # the ends, by the shift
+        gap_any |= moved
+        airborne &= ~moved
+        notes.append(_skew_note(skew))
     n_gap = int(np.count_nonzero(gap_any))
     if n_gap > grid_rate:
         notes.append(f"{n_gap / grid_rate:.1f} s of gaps in the streams, excluded")
@@ -365,10 +719,14 @@ def flight_from_series(name, series, params, airframe: Airframe, rate_hz=None, s
     noise = {}
     for j, ch in enumerate(OUTPUT_CHANNELS):
         noise[ch] = noise_floor(meas[airborne, j], dt)
+    if imu_unshifted is not None:
+        # the sensors' noise, before the fractional-sample interpolation of the shift smooths it
+        for j, ch in enumerate(("p", "q", "r", "ax", "ay", "az")):
+            noise[ch] = noise_floor(imu_unshifted[airborne, j], dt)
     channels = [c for c in ("p", "q", "r", "phi", "theta", "psi", "Va", "vn", "ve", "vd")
                 if np.mean(np.isfinite(meas[airborne, OUTPUT_CHANNELS.index(c)])) > 0.9]
     return Flight(path=str(name), arrays=arrays, airborne=airborne, noise=noise,
                   channels=tuple(channels), wind_autopilot=wind_ap, native_rate_hz=native,
                   notes=tuple(notes), pitot_ok=pitot_ok,
                   extra={"servo_map": servos, "t0_s": t0, "rates": {"attitude": att_rate},
-                         "servo_rate_hz": float(servo_rate)})
+                         "servo_rate_hz": float(servo_rate), "imu_skew": skew})
