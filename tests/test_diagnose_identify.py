@@ -263,3 +263,64 @@ def test_samples_off_the_steady_wind_are_left_out(identified):
     assert 3.0 < excluded < 9.0, excluded
     assert not np.any(keep[k0 + 20:k0 + n - 20])
     assert np.all(keep[idx[: idx.size // 4]])
+
+
+def _without_servo_params(path, airframe):
+    """The recording read as a log without SERVOn_* parameters (a JSBSim bridge tlog, a CSV):
+    its servo map is the airframe's, so identified servo endpoints reach the diagnosis."""
+    from companiond.diagnose.flight import _read_signals, flight_from_series
+
+    series, _, _, _ = _read_signals(path, airframe)
+    return flight_from_series(str(path), series, {}, airframe)
+
+
+def test_asymmetric_aileron_throw_is_identified_and_written(tmp_path):
+    """An aileron whose throw differs on the two sides of its trim (a differential aileron;
+    JSBSim's c172p: +15/-20 deg behind symmetric servo endpoints) is found by the equation
+    error's |delta_a| test, within its uncertainty, and written into the servo map and
+    throw so that the identified airframe maps the same PWM to the plant's deflections."""
+    from companiond.diagnose.identify import _with_throw_asymmetry
+    from companiond.model.airframe import surfaces_from_pwm
+
+    af = load_airframe("aerosonde")
+    a_true = -0.15  # delta_true = delta (1 - 0.15 sign(delta)): throws 0.85 : 1.15
+    plant = _with_throw_asymmetry(af, {"aileron": (a_true, 0.0, "")})
+    path = write_recording(fly(plant, (), duration_s=DURATION_S, seed=0), tmp_path / "asym.tlog")
+    ide = identify_from_flight(_without_servo_params(path, af), af)
+    a, sd = ide.values["servos.aileron.asymmetry"], ide.sigma["servos.aileron.asymmetry"]
+    assert abs(a - a_true) < 4.5 * sd, (a, sd, ide.method["throw_asymmetry"])
+    assert "servos.elevator.asymmetry" not in ide.values  # it never crossed its trim
+    assert "servos.rudder.asymmetry" not in ide.values, ide.method["throw_asymmetry"]
+    # the roll power is the plant's, per radian of its true deflection
+    z = (ide.values["C_ell_delta_a"] - 0.17) / ide.sigma["C_ell_delta_a"]
+    assert abs(z) < 4.5, (ide.values["C_ell_delta_a"], ide.sigma["C_ell_delta_a"])
+    pwm = np.linspace(1100.0, 1900.0, 41)
+    by_ch = {ch: pwm for ch in (1, 2, 3, 4)}
+    d_plant = surfaces_from_pwm(by_ch, plant)[:, 1]
+    d_ident = surfaces_from_pwm(by_ch, ide.airframe)[:, 1]
+    np.testing.assert_allclose(d_ident, d_plant, atol=0.02 * np.max(np.abs(d_plant)))
+    text = airframe_to_toml(ide.airframe, comments=ide.comments())
+    assert "larger side's throw" in text
+
+
+def test_symmetric_throws_are_not_made_asymmetric(identified, monkeypatch):
+    """No asymmetry on a symmetric aircraft; none is attempted where the log's own SERVOn_*
+    parameters (which a diagnosis reads again) would override identified endpoints; and an
+    asymmetry let through the regression's thresholds is still refused when the flown windows
+    do not confirm it."""
+    from companiond.diagnose import identify
+
+    af = load_airframe("aerosonde")
+    for _, ide in identified.values():
+        assert "throw_asymmetry" not in ide.method  # the generator's tlogs carry SERVOn_*
+    path, _ = identified[SEEDS[1]]
+    flight = _without_servo_params(path, af)
+    ide = identify_from_flight(flight, af)
+    assert not [k for k in ide.values if k.endswith(".asymmetry")], ide.method["throw_asymmetry"]
+    assert ide.airframe.servos == af.servos
+    monkeypatch.setattr(identify, "ASYM_SIGMAS", 0.0)
+    monkeypatch.setattr(identify, "ASYM_MIN", 0.0)
+    ide = identify_from_flight(flight, af, output_error=False)
+    notes = ide.method["throw_asymmetry"]
+    assert any("windows do not confirm" in v for v in notes.values()), notes
+    assert not [k for k in ide.values if k.endswith(".asymmetry")] and ide.airframe.servos == af.servos

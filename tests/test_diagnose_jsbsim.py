@@ -210,10 +210,11 @@ def test_identified_on_first_half_finds_the_wind_on_the_second(second_half):
 def test_identified_on_first_half_explains_second_half_much_better(second_half):
     """Identified on the first half (equation error, then output error with the wind as a
     nuisance, from the hand-made file as template), the airframe explains the unseen second
-    half far better than the hand-made file: less than half its residual once both have had
+    half far better than the hand-made file: less than 0.4x its residual once both have had
     their findings, and better on every attitude-rate channel in physical units."""
     nominal, ident = second_half
-    assert ident["method"]["cost_to_noise_after"] < 0.5 * nominal["method"]["cost_to_noise_after"], (
+    # measured 2026-12-12: 119 against 415 (0.29); 196 against 415 before the throw asymmetry
+    assert ident["method"]["cost_to_noise_after"] < 0.4 * nominal["method"]["cost_to_noise_after"], (
         ident["method"]["cost_to_noise_after"], nominal["method"]["cost_to_noise_after"])
     rms_nom, rms_id = nominal["method"]["residual_rms_after"], ident["method"]["residual_rms_after"]
     for ch in ("p", "q", "r"):
@@ -224,3 +225,16 @@ def test_identified_on_first_half_explains_second_half_much_better(second_half):
     for ch in nominal["method"]["channels"]:
         print(f"  {ch:5s} rms hand-made {rms_nom[ch]} identified {rms_id[ch]} "
               f"{nominal['method']['units'][ch]} (noise {ident['method']['noise_used'][ch]})")
+
+
+def test_identification_finds_the_c172p_differential_aileron(second_half):
+    """c172p.xml's left aileron deflects +15 / -20 deg for aileron-cmd-norm +1 / -1 (its
+    <aerosurface_scale> range) and ClDa acts on that deflection, while the hand-made file's
+    servo map is symmetric (0.305 rad both ways): the true deflection is the logged one times
+    1 + a sign(delta_a), a = (15 - 20) / (15 + 20) = -0.143. The identification finds it from
+    the first half alone, within its uncertainty."""
+    _, ident = second_half
+    coeffs = ident["identified"]["coefficients"]
+    a_true = (15.0 - 20.0) / (15.0 + 20.0)
+    est = coeffs["servos.aileron.asymmetry"]
+    assert abs(est["value"] - a_true) < max(4.5 * est["sigma"], 0.01), (est, a_true)

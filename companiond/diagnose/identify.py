@@ -49,6 +49,20 @@ template's motor (shaft speed, torque). Without this step a template propeller o
 aircraft let the output error trade an impossible thrust against a negative drag
 (ArduPlane SITL, Aerosonde template: thrust -40..-130 N at every throttle, C_D_p -0.53).
 
+**1b'. Asymmetric throws** (:func:`_throw_asymmetry`). A surface whose deflection per
+microsecond differs on the two sides of its trim (a differential aileron; JSBSim's c172p:
+aileron +15/-20 deg, elevator +23/-28 deg behind symmetric servo endpoints) deflects
+``delta (1 + a sign(delta))``; its dominant equation regressed on ``|delta|`` as well gives
+``a`` (with ``alpha^2`` and ``|beta|`` alongside, the symmetric nonlinearities a ``|delta|``
+slope could stand in for). When resolved, and when the remapped airframe flies the
+identification windows better than the symmetric one (ArduPlane SITL's elevator gave
+a = -0.43 that way on symmetric servos, and flew worse: 588x -> 703x the noise, refused),
+the servo endpoints and the throw of the airframe are moved to match
+(:func:`_with_throw_asymmetry`: the same PWM then gives the true deflection, in the
+identification and in every diagnosis that reads the airframe's servo map), and the equation
+error is run again on the remapped deflections. Only for logs whose servo map is the
+airframe's: a log's own SERVOn_* parameters would override the identified endpoints.
+
 **1c. Steady wind only** (:func:`_steady_wind_mask`). Samples where the airspeed and the
 ground velocity disagree with one steady wind (a wind gradient in the climb-out, a gust) are
 left out of both steps: their alpha, beta and qbar are wrong by what the wind is off.
@@ -162,7 +176,15 @@ class Identified:
             out[key(k)] = (f"not identified: {why}" if why.startswith("not resolved by the flight")
                            else f"template value kept: {why}")
         for k, v in self.sigma.items():
-            if k == "propulsion.thrust_gain":
+            if k.startswith("servos.") and k.endswith(".asymmetry"):
+                from companiond.model.airframe import _THROW
+
+                surface = k.split(".")[1]
+                out[f"actuators.{_THROW[surface]}"] = (
+                    f"larger side's throw: the {surface} deflects delta (1 {self.values[k]:+.3f} "
+                    f"sign(delta)) +- {v:.2g} per logged delta, servo endpoints moved to match; "
+                    f"identified by {how} from {self.source}")
+            elif k == "propulsion.thrust_gain":
                 out[key(k)] = (f"C_T0..C_T2 scaled by {self.values[k]:.3f} +- {v:.2g} (thrust at every "
                                f"advance ratio), identified by {how} from {self.source}")
             elif k == "propulsion.speed_gain":
@@ -325,9 +347,11 @@ def _ee_signals(flight: Flight, airframe: Airframe, wind_ned=None) -> dict:
             "qS_ph": 0.25 * rho * Va * G.b * omega[:, 0] * G.S_wing,
             "qS_rh": 0.25 * rho * Va * G.b * omega[:, 2] * G.S_wing,
             "de": d[:, 0], "da": d[:, 1], "dr": d[:, 2], "Va": Va,
+            "abs_de": np.abs(d[:, 0]), "abs_da": np.abs(d[:, 1]), "abs_dr": np.abs(d[:, 2]),
+            "alpha2": alpha**2, "beta_abs": np.abs(beta),
             "Fx": force[:, 0], "thr": np.clip(d[:, 3], 0.0, 1.0),
         }
-        for k in ("alpha", "beta", "de", "da", "dr"):
+        for k in ("alpha", "beta", "de", "da", "dr", "abs_de", "abs_da", "abs_dr", "alpha2", "beta_abs"):
             raw[f"qS_{k}"] = raw["qS"] * raw[k]
         Jw_f = sosfiltfilt(sos, omega @ J.T, axis=0)
         filt = {k: sosfiltfilt(sos, v) for k, v in raw.items()}
@@ -341,6 +365,12 @@ def _ee_signals(flight: Flight, airframe: Airframe, wind_ned=None) -> dict:
             for _, reg in terms:
                 col = filt["qS"] if reg == "1" else filt[f"qS_{reg}"]
                 out_x[eq][reg].append(ref[eq] * col[inner])
+        for eq, terms in _EQUATIONS.items():  # |delta| of the throw-asymmetry test
+            for _, reg in terms:
+                if reg in _ASYMMETRY:
+                    out_x[eq].setdefault(f"abs_{reg}", []).append(ref[eq] * filt[f"qS_abs_{reg}"][inner])
+            for reg in _ASYM_CONTROLS.get(eq, ()):
+                out_x[eq].setdefault(reg, []).append(ref[eq] * filt[f"qS_{reg}"][inner])
         qS_f = filt["qS"][inner]
         out_nd["qbar_S"].append(qS_f)
         for k in keys:
@@ -644,6 +674,141 @@ def _equation_error(flight: Flight, template: Airframe):
     return values, sigma, r2, held, n, sig["filter_hz"], sig
 
 
+#: Throw-asymmetry test: command regressor -> (its dominant equation, surface, column of delta).
+_ASYMMETRY = {"de": ("C_m", "elevator", 0), "da": ("C_ell", "aileron", 1), "dr": ("C_n", "rudder", 2)}
+#: An asymmetry ``a`` (deflection ``delta (1 + a sign(delta))`` per logged ``delta``) is taken
+#: when it is resolved beyond ``ASYM_SIGMAS`` coloured-residual sigmas (6: those sigmas are
+#: about 2x optimistic on short flights, docs/diagnose-proofs.md section 0; UAV-ART's five
+#: doublets give an elevator a = +0.22 +- 0.06, 3.5 sigma, not taken), at least ``ASYM_MIN``
+#: (a 6 % difference between the two sides' throws) and at most ``ASYM_MAX`` (3:1 throws:
+#: beyond that a fault, not a linkage).
+ASYM_SIGMAS = 6.0
+#: ... and when the remapped equation-error airframe flies the identification windows with at
+#: most this fraction of the symmetric one's cost.
+ASYM_COST_GAIN = 0.9
+#: Symmetric nonlinearities a |delta| regressor could stand in for, regressed alongside it:
+#: a pitch moment curved in alpha (ArduPlane SITL's plane: without alpha^2 its elevator gave
+#: a = -0.42 +- 0.07 on symmetric servos), a yawing/rolling moment in |beta|.
+_ASYM_CONTROLS = {"C_m": ("alpha2",), "C_ell": ("beta_abs",), "C_n": ("beta_abs",)}
+ASYM_MIN = 0.03
+ASYM_MAX = 0.5
+
+
+def _throw_asymmetry(sig: dict, template, held: dict[str, str]
+                     ) -> tuple[dict[str, tuple[float, float, str]], dict[str, str]]:
+    """Asymmetric surface throws from the equation error: (surface -> (a, sigma, note) of the
+    accepted ones, surface -> what the test found for every surface).
+
+    A surface whose deflection per microsecond of servo output differs on the two sides of
+    its trim (a differential aileron, an elevator linkage at an angle, JSBSim's c172p
+    aileron +15/-20 deg and elevator +23/-28 deg behind symmetric servo endpoints) is
+    ``delta_true = delta (1 + a sign(delta))`` with ``delta`` the deflection the servo map
+    gives (the mean of the two sides' gains goes into the control derivative). Then
+    ``C delta_true = C delta + C a |delta|``: the surface's dominant equation (``C_m`` for
+    the elevator, ``C_ell`` for the aileron, ``C_n`` for the rudder) is regressed on its own
+    terms, the other surfaces' ``|delta|`` (an asymmetric aileron's adverse yaw is not an
+    asymmetric rudder), ``alpha^2`` or ``|beta|`` (``_ASYM_CONTROLS``) and ``|delta|``; ``a``
+    is the ratio of the two slopes, its sigma the delta method on the coloured-residual
+    covariance. A surface that hardly crosses its trim cannot show two throws, and is left
+    alone. The caller still checks the windows (:func:`_window_cost`).
+    """
+    out, notes = {}, {}
+    nd = sig["nd"]
+    for reg, (eq, surface, _) in _ASYMMETRY.items():
+        key = f"abs_{reg}"
+        if key not in sig["X"][eq] or np.std(nd[reg]) < _MIN_SPREAD[reg]:
+            notes[surface] = "not excited"
+            continue
+        d = nd[reg]
+        sides = min(np.mean(d > 0.2 * np.std(d)), np.mean(d < -0.2 * np.std(d)))
+        if sides < 0.1:  # stays on one side of its trim: the two throws cannot be told apart
+            notes[surface] = f"not tested: only {sides:.0%} of the samples on one side of the trim"
+            continue
+        terms = [(c, r) for c, r in _EQUATIONS[eq] if not held.get(c, "").startswith("not excited")]
+        y = sig["target"][eq].copy()
+        for c, r in _EQUATIONS[eq]:
+            if (c, r) not in terms:
+                y = y - float(getattr(template, c)) * sig["X"][eq][r]
+        # every surface of the equation gets its |delta|: an asymmetric aileron's adverse yaw
+        # must not be taken for an asymmetric rudder (closed loop: |delta_a| and |delta_r| rise
+        # together in every turn entry)
+        others = [f"abs_{r}" for _, r in _EQUATIONS[eq] if r in _ASYMMETRY and r != reg]
+        names = [r for _, r in terms] + list(_ASYM_CONTROLS.get(eq, ())) + others + [key]
+        X = np.column_stack([sig["X"][eq][r] for r in names])
+        theta, *_ = np.linalg.lstsq(X, y, rcond=None)
+        e = y - X @ theta
+        mad = 1.4826 * np.median(np.abs(e - np.median(e)))
+        w = np.abs(e) <= 4.0 * max(mad, 1e-12)
+        Xw = X * w[:, None]
+        theta, *_ = np.linalg.lstsq(Xw, y * w, rcond=None)
+        e = (y - X @ theta) * w
+        cov = colored_covariance(Xw, e, sig["segments"])
+        vif = _vif(X[w], names)[key]
+        i_lin, i_abs = names.index(reg), len(names) - 1
+        c_lin, c_abs = float(theta[i_lin]), float(theta[i_abs])
+        sd_lin = math.sqrt(max(cov[i_lin, i_lin], 0.0))
+        if abs(c_lin) < 5.0 * sd_lin or vif > MAX_VIF:
+            notes[surface] = f"not resolved: {reg} slope {c_lin:+.3g} +- {sd_lin:.2g}, |{reg}| VIF {vif:.0f}"
+            continue
+        a = c_abs / c_lin
+        var = (cov[i_abs, i_abs] + a * a * cov[i_lin, i_lin] - 2.0 * a * cov[i_abs, i_lin]) / c_lin**2
+        sd = math.sqrt(max(var, 0.0))
+        note = f"{eq} on |{reg}|: a = {a:+.3f} +- {sd:.2g} (VIF {vif:.0f})"
+        if abs(a) >= ASYM_MIN and abs(a) > ASYM_SIGMAS * sd and abs(a) <= ASYM_MAX:
+            out[surface] = (a, sd, note)
+            notes[surface] = note + ", taken"
+        else:
+            notes[surface] = note + ", not taken (symmetric within its resolution, or beyond 3:1)"
+    return out, notes
+
+
+def _window_cost(flight: Flight, airframe: Airframe, max_windows: int = 40) -> float:
+    """Mean weighted residual of the windowed simulations (diagnose's own measure) of
+    ``airframe`` on ``flight``, in the data's wind (the autopilot's estimate or the triangle)."""
+    from companiond.diagnose.model import nominal_params, param_index
+    from companiond.diagnose.pipeline import _wind_evidence
+
+    problem = _windows_problem(flight, airframe, max_windows)
+    P = nominal_params(airframe)
+    w, _ = _wind_evidence(flight)
+    if w is not None:
+        P[param_index("wind_n"):param_index("wind_n") + 3] = w
+    r = problem.residuals(P[None])
+    return float(np.mean(r**2))
+
+
+def _remap_deflections(delta: np.ndarray, asym: dict[str, tuple[float, float, str]]) -> np.ndarray:
+    """``delta (1 + a sign(delta))`` per asymmetric surface (``delta`` ``(K, 4)``)."""
+    out = np.array(delta, float, copy=True)
+    for surface, (a, _, _) in asym.items():
+        j = next(col for _, (_, s, col) in _ASYMMETRY.items() if s == surface)
+        out[:, j] = out[:, j] * (1.0 + a * np.sign(out[:, j]))
+    return out
+
+
+def _with_throw_asymmetry(airframe: Airframe, asym: dict[str, tuple[float, float, str]]) -> Airframe:
+    """``airframe`` whose servo map and throws give ``delta (1 + a sign(delta))``.
+
+    The larger side's gain ``1 + |a|`` goes into the throw (``actuators.delta_*_max``) and
+    the servo endpoints move outwards (``pwm_min`` / ``pwm_max``) so that the normalised
+    servo reaches ``(1 + a s)/(1 + |a|) <= 1`` at the old endpoint: no new saturation.
+    """
+    from companiond.model.airframe import _BOOK_SIGN, _THROW
+
+    servos, act = {}, {}
+    for surface, (a, _, _) in asym.items():
+        sv = getattr(airframe.servos, surface)
+        book = _BOOK_SIGN[surface] * (-1.0 if sv.reversed else 1.0)  # sign of delta above trim
+        f_hi, f_lo = 1.0 + a * book, 1.0 - a * book
+        big = 1.0 + abs(a)
+        trim = sv.pwm_trim
+        servos[surface] = dataclasses.replace(sv, pwm_max=trim + (sv.pwm_max - trim) * big / f_hi,
+                                              pwm_min=trim - (trim - sv.pwm_min) * big / f_lo)
+        act[_THROW[surface]] = getattr(airframe.actuators, _THROW[surface]) * big
+    return dataclasses.replace(airframe, servos=dataclasses.replace(airframe.servos, **servos),
+                               actuators=dataclasses.replace(airframe.actuators, **act))
+
+
 #: The axial-force fit replaces the template's propeller and drag polar only when these miss
 #: the measured axial force by more than this fraction of the weight (RMS): a template that
 #: is right (or nearly) is not re-fitted on filter-level detail.
@@ -763,6 +928,15 @@ _OE_EXTRA = (("C_D_p", 0.05), ("geometry.e", 0.5), ("propulsion.thrust_gain", 0.
              ("propulsion.speed_gain", 0.5), ("propulsion.V_max", 0.3))
 #: Prior standard deviation of an equation coefficient [fraction of max(|template|, floor)].
 _PRIOR_REL = 1.0
+#: Fit a first-order lag of the thrust behind the throttle as a nuisance of the output error
+#: (engine and propeller spool-up), reported as ``method["thrust_lag_s"]``. Off: the airframe
+#: has no field for it, so the written coefficients would be fitted for a lag the diagnosis
+#: does not fly. Measured on the JSBSim c172p (piston engine, lag ~1.5 s), second half with
+#: the true wind: the first half's fit fell from 82x to 45x the noise and the lift became
+#: physical (C_L_alpha 6.7 instead of 10.5; JSBSim 5.33), but the written airframe predicted
+#: the unseen half worse without the lag (157x against 122x) and better with it (71x).
+#: Turn on once the airframe can carry a thrust lag.
+THROTTLE_LAG_NUISANCE = False
 #: Output-error iterations (function evaluations of least_squares).
 OE_MAX_NFEV = 15
 
@@ -807,6 +981,8 @@ def _apply(airframe: Airframe, changes: dict) -> Airframe:
 def _value_of(airframe: Airframe, name: str) -> float:
     if name in ("propulsion.thrust_gain", "propulsion.speed_gain"):
         return 1.0
+    if name.startswith("servos.") and name.endswith(".asymmetry"):
+        return 0.0  # the template's throws are symmetric about the trim by construction
     if "." in name:
         sec, key = name.split(".", 1)
         return float(getattr(getattr(airframe, sec), key))
@@ -826,6 +1002,8 @@ def _oe_residuals(problem, airframe: Airframe, names: list[str], X: np.ndarray, 
     P = np.repeat(nominal_params(airframe)[None], C, axis=0)
     P[:, param_index("wind_n"):param_index("wind_n") + 3] = nuisance[:, :3]
     P[:, param_index("pitot_gain")] = nuisance[:, 3]
+    if nuisance.shape[1] > 4:
+        P[:, param_index("tau_t")] = np.maximum(nuisance[:, 4], 0.0)
     with np.errstate(all="ignore"):
         pred, meas = simulate_windows(problem.flight.arrays, starts, problem.n_steps, af, P,
                                       problem.substeps)
@@ -918,10 +1096,10 @@ def _output_error(flight: Flight, template: Airframe, airframe: Airframe, values
     w_ev, _ = _wind_evidence(flight)
     w0 = np.zeros(3) if w_ev is None else np.asarray(w_ev, float)
     use_pitot = "Va" in problem.channels
-    nu0 = np.concatenate([w0, [1.0]])
+    nu0 = np.concatenate([w0, [1.0, 0.0]])
     nc = len(names)
     x0 = np.concatenate([x0, nu0])
-    xs = np.concatenate([0.05 * prior_sd, [0.3, 0.3, 0.1, 0.01]])
+    xs = np.concatenate([0.05 * prior_sd, [0.3, 0.3, 0.1, 0.01, 0.05]])
     free = np.ones(x0.size, bool)
     # a steady vertical wind over a whole flight is not physical (contracts: |wd| <= 2 m/s
     # and rarely more than a few tenths): as a free nuisance it would soak up lift and
@@ -929,7 +1107,10 @@ def _output_error(flight: Flight, template: Airframe, airframe: Airframe, values
     x0[nc + 2] = 0.0
     free[nc + 2] = False
     if not use_pitot:
-        free[-1] = False
+        free[nc + 3] = False
+    thr = flight.arrays.delta_cmd[flight.airborne, 3]
+    if not (THROTTLE_LAG_NUISANCE and axial and thr.size and np.std(thr) >= 0.02):
+        free[nc + 4] = False
 
     def rows_of(x):
         return x[:, :nc], x[:, nc:]
@@ -943,8 +1124,10 @@ def _output_error(flight: Flight, template: Airframe, airframe: Airframe, values
 
     def bound_of(j: int) -> tuple[float, float]:
         """Physical bounds of column ``j`` of the full vector."""
-        if j == x0.size - 1:
+        if j == nc + 3:
             return 0.5, 1.5
+        if j == nc + 4:  # thrust lag [s]
+            return 0.0, 3.0
         if j >= nc:
             return -np.inf, np.inf
         k = names[j]
@@ -1070,7 +1253,9 @@ def _output_error(flight: Flight, template: Airframe, airframe: Airframe, values
     info["output_error"] = "accepted"
     info["wind_ned"] = [round(float(v), 2) for v in x_best[nc:nc + 3]]
     if use_pitot:
-        info["airspeed_sensor_gain"] = round(float(x_best[-1]), 4)
+        info["airspeed_sensor_gain"] = round(float(x_best[nc + 3]), 4)
+    if free[nc + 4]:
+        info["thrust_lag_s"] = round(float(x_best[nc + 4]), 3)
     # every fitted value goes into the airframe (the prior-dominated ones too: the fit is joint)
     af = _apply(airframe, {k: float(x_best[j]) for j, k in enumerate(names)})
     return af, new_vals, new_sig, info
@@ -1099,6 +1284,38 @@ def identify_from_flight(flight: Flight, template: Airframe, source: str = "",
     if excluded_s > 0.0:
         flight = dataclasses.replace(flight, airborne=flight.airborne & steady)
     values, sigma, r2, held, n, fc, sig = _equation_error(flight, template)
+    asym, asym_notes = {}, {}
+    if _slow_rate_hz(flight) >= 8.0 and flight.arrays.input_hold \
+            and flight.extra.get("servo_map") is template.servos:
+        # the servo map is the airframe's (not the log's SERVOn_* parameters, which a diagnosis
+        # would read again instead of the identified endpoints): asymmetric throws can be
+        # written into it
+        asym, asym_notes = _throw_asymmetry(sig, template.aero, held)
+    if asym:
+        # taken only when the flown windows agree: the remapped equation-error airframe must
+        # simulate the flight better than the symmetric one (a |delta| slope can also stand
+        # in for a nonlinearity the regression lacks)
+        t_a = _with_throw_asymmetry(template, asym)
+        f_a = dataclasses.replace(flight, arrays=dataclasses.replace(
+            flight.arrays, delta_cmd=_remap_deflections(flight.arrays.delta_cmd, asym)))
+        ee_a = _equation_error(f_a, t_a)
+        try:
+            cost_0 = _window_cost(flight, dataclasses.replace(template, aero=dataclasses.replace(
+                template.aero, **values)))
+            cost_a = _window_cost(f_a, dataclasses.replace(t_a, aero=dataclasses.replace(
+                t_a.aero, **ee_a[0])))
+        except RecordingUnusable:  # no window to check it on: not taken
+            cost_0 = cost_a = math.inf
+        if cost_a < ASYM_COST_GAIN * cost_0:
+            template, flight = t_a, f_a
+            values, sigma, r2, held, n, fc, sig = ee_a
+            for k in asym:
+                asym_notes[k] += f" (windows {cost_0:.4g} -> {cost_a:.4g} x noise)"
+        else:
+            for k in asym:
+                asym_notes[k] = asym_notes[k].replace(", taken", ", not taken: the windows do not "
+                                                      f"confirm it ({cost_0:.4g} -> {cost_a:.4g} x noise)")
+            asym = {}
     A = template.aero
     airframe = dataclasses.replace(template, aero=dataclasses.replace(A, **values),
                                    name=f"{template.name}-identified")
@@ -1107,6 +1324,8 @@ def identify_from_flight(flight: Flight, template: Airframe, source: str = "",
               "output_error": "not run"}
     if excluded_s > 0.0:
         method["excluded_not_steady_wind_s"] = round(excluded_s, 1)
+    if asym_notes:
+        method["throw_asymmetry"] = asym_notes
     if _slow_rate_hz(flight) >= 8.0:
         ax_vals, ax_sig, ax_info = _axial_fit(sig, template, airframe)
     else:
@@ -1148,6 +1367,8 @@ def identify_from_flight(flight: Flight, template: Airframe, source: str = "",
                     sigma.pop(k)
     for k in values:
         held.pop(k, None)
+    for surface, (a, sd, _) in asym.items():
+        values[f"servos.{surface}.asymmetry"], sigma[f"servos.{surface}.asymmetry"] = a, sd
     return Identified(airframe, values, sigma, r2, n, source or Path(flight.path).name, held, method)
 
 
