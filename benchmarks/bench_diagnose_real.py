@@ -137,7 +137,7 @@ def finding_line(f: dict) -> str:
     sig = "CLAIMED" if f["significant"] else "not claimed"
     unc = f.get("uncertainty")
     if unc:
-        ps += " +- " + ", ".join(f"{v:.2g}" for v in unc.values())
+        ps += " +- " + ", ".join("None" if v is None else f"{v:.2g}" for v in unc.values())
     onset = f" from t={f['t_start_s']:.1f}s" if f.get("t_start_s") is not None else ""
     return (f"{f['effect']}/{f['target'] or '-'} {ps}{onset} [{sig}] "
             f"score {f['score_before']:.3f}->{f['score_after']:.3f}")

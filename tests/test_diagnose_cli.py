@@ -56,6 +56,8 @@ def test_diagnose_writes_json_and_report(recording, tmp_path, capsys):
     assert main(["diagnose", str(recording), "--json", str(out), "--report", str(rep), "--quiet"]) == 0
     doc = json.loads(out.read_text())
     assert doc["schema"] == "companiond.diagnose/1"
+    skew = doc["method"]["imu_skew"]  # measured on every recording with gyros, applied or not
+    assert set(skew) == {"skew_s", "sigma_s", "applied", "reason"} and abs(skew["skew_s"]) < 0.05
     assert (rep / "index.html").read_text().startswith("<!doctype html>")
     assert (rep / "responses.png").stat().st_size > 1000
     assert "fit score" in capsys.readouterr().out

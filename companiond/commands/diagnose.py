@@ -13,7 +13,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", metavar="OUT.json", help="write the companiond.diagnose/1 document")
     parser.add_argument("--report", metavar="OUT_DIR", help="write plots and an HTML page")
     parser.add_argument("--identify-from", metavar="HEALTHY_RECORDING",
-                        help="identify the airframe from a healthy flight first, then diagnose")
+                        help="identify the airframe from a healthy flight first (FILE or "
+                             "FILE@T0:T1 for a part of it), then diagnose; a claim the healthy "
+                             "flight needs too, or one present from the first sample that it "
+                             "lacks, is reported as a note, not a failure")
     parser.add_argument("--max-effects", type=int, default=2, help="catalog effects to combine (default 2)")
     parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
 
@@ -56,8 +59,10 @@ def run(args: argparse.Namespace) -> int:
             airframe = identified.airframe
             name = f"{name} identified from {Path(args.identify_from).name}"
         progress(f"reading {args.recording}")
+        # the healthy flight also tells a real change from what the identification lacks
         diagnosis = diagnose_recording(args.recording, airframe, name, progress=progress,
-                                       max_effects=args.max_effects)
+                                       max_effects=args.max_effects,
+                                       reference=args.identify_from or None)
     except RecordingUnusable as exc:
         raise UsageError(str(exc).splitlines()[0]) from None
     doc = diagnosis.document

@@ -36,6 +36,8 @@ enters if an F-test on the effective number of independent samples rejects "no e
 p < 1e-4, BIC decreases, the reduction is at least ``MIN_GAIN`` of the cost above the noise,
 and every parameter lies within its plausibility bounds (catalog.py); then the search
 repeats with that effect in the model, for a second effect, and the pair is refitted jointly.
+A steady wind's vertical component is held at 0 unless it has evidence of its own (it is
+otherwise indistinguishable from a lift or thrust error: :func:`_vertical_wind`).
 
 Pure numpy/scipy; no I/O.
 """
@@ -44,7 +46,7 @@ from __future__ import annotations
 
 import math
 import threading
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy import optimize, stats
@@ -265,6 +267,9 @@ class Candidate:
     cost: float
     sigma: np.ndarray = field(default_factory=lambda: np.zeros(0))
     onset_sigma_s: float | None = None
+    #: parameters held at their nominal value for want of evidence of their own:
+    #: json name -> {"fitted": value the free fit gave, "sigma": its 1-sigma, "reason": why held}
+    held: dict = field(default_factory=dict)
 
     @property
     def columns(self) -> list[str]:
@@ -737,9 +742,173 @@ def _lag_or_delay(problem: Problem, base: np.ndarray, cand: Candidate) -> Candid
     if e is entry and cand.cost <= c:
         return cand
     refit = _fit_candidate(problem, base, (e,), np.array([v]), cand.onset_s)
-    if e is not entry:
-        refit.onset_sigma_s = cand.onset_sigma_s
-    return refit if refit.cost < cand.cost else cand
+    if refit.cost >= cand.cost:
+        return cand
+    if refit.onset_s is not None:
+        # The onset stays where it was estimated, but its uncertainty is a property of the
+        # model now fitted at it (the width of the interval of onsets its cost cannot tell
+        # apart), whichever form won: re-measured on the refitted model's own profile.
+        refit.onset_sigma_s = _onset_estimate(problem, base, refit)[1]
+    return refit
+
+
+#: A vertical wind is refitted on each half of the windows split by these window means; a
+#: lift error looks like a vertical wind proportional to the airspeed (an alpha offset
+#: times Va), a thrust error like one that changes with the throttle (excess power / weight).
+_VERTICAL_SPLITS = ("airspeed", "throttle", "heading")
+#: Smallest disagreement between two halves' vertical winds that is called one [m/s].
+_VERTICAL_TOL_M_S = 0.1
+#: An autopilot wind whose vertical part never exceeds this is not an estimate of it [m/s]:
+#: ArduPilot's EKF2 and EKF3 send WIND.speed_z = 0 (NavEKF3_core::getWind: wind.z = 0,
+#: "currently don't estimate this").
+_AUTOPILOT_NO_VERTICAL_M_S = 0.05
+
+
+def _window_means(problem: Problem, x: np.ndarray) -> np.ndarray:
+    n = problem.n_steps
+    with np.errstate(all="ignore"):
+        return np.array([np.nanmean(x[s : s + n + 1]) for s in problem.starts])
+
+
+def _vertical_wind(problem: Problem, base: np.ndarray, cand: Candidate, n_eff: float) -> Candidate:
+    """The steady wind with its vertical component held at 0 unless the data evidence it.
+
+    In the windowed simulations a steady vertical wind ``wd`` and an error of the lift or of
+    the thrust are nearly the same thing: an updraft raises the air-relative angle of attack
+    by ``-wd / Va`` (more lift) and the air-relative climb rate by ``wd`` (less power needed),
+    so a fit that may move ``wd`` soaks up a lift or thrust model error (on the ArduPlane SITL
+    flight identified from its first half, -0.64 m/s with truth 0). What tells them apart is
+    that a vertical wind is a property of the air mass: the same ``wd`` at every airspeed,
+    throttle and heading. A lift error (an alpha offset ``delta_alpha``) looks like a vertical
+    wind of ``Va delta_alpha`` (or, for a lift-slope error, one growing with alpha, i.e. at low
+    airspeed); a thrust or drag error like one of ``delta_T Va / (m g)``, changing with the
+    throttle. The vertical component is kept only when
+
+    - it departs from 0 by more than its detectability floor,
+    - it is significant on its own: an F-test of the wind with ``wd`` free against the wind
+      with ``wd = 0`` rejects at p < :data:`P_VALUE` and it removes at least
+      :data:`MIN_REL` of the cost the horizontal wind leaves,
+    - refitted on each half of the windows split by airspeed, by throttle and by heading
+      (along the horizontal wind: upwind against downwind), the halves agree within
+      ``max(3 sigma, 0.1 m/s)``, and at least one of the airspeed or throttle splits could
+      have seen a proportional (lift or thrust) error: the difference such an error predicts,
+      ``wd (x_hi - x_lo) / x_mid``, is at least twice that tolerance (or, failing that, the
+      autopilot's estimate below confirms it),
+    - it agrees with the autopilot's own vertical wind estimate where the recording has one
+      (``max(0.3 m/s, 35 %)``); a WIND message whose vertical part is identically zero is not
+      an estimate (EKF2/EKF3 do not estimate it) and is neither evidence for nor against.
+      An agreeing estimate stands in for an informative split (a flight flown at one
+      airspeed and throttle cannot tell the two apart by itself).
+
+    Otherwise the horizontal wind is refitted with ``wd = 0`` and the candidate records the
+    fitted value and the reason in ``held["wd"]``. Returns ``cand`` itself when ``wd`` stays.
+    """
+    entry = cand.entries[0]
+    names = [p.json_name for p in entry.params]
+    if "wd" not in names:
+        return cand
+    i_wd = names.index("wd")
+    prm = entry.params[i_wd]
+    wd = float(cand.values[i_wd])
+    sig = float(cand.sigma[i_wd]) if cand.sigma.size > i_wd else float("nan")
+    horizontal = replace(entry, params=tuple(p for p in entry.params if p.json_name != "wd"))
+    keep = [i for i in range(len(names)) if i != i_wd]
+    held = _fit_candidate(problem, base, (horizontal,), cand.values[keep], cand.onset_s)
+    held.onset_sigma_s = cand.onset_sigma_s
+    reasons: list[str] = []
+    if abs(wd - prm.nominal) < prm.floor:
+        reasons.append(f"below its {prm.floor:.1f} m/s detectability floor")
+    else:
+        J0, J1 = held.cost, cand.cost
+        dof = max(n_eff - cand.values.size, 1.0)
+        F = max(J0 - J1, 0.0) / max(J1 / dof, 1e-300)
+        pval = float(stats.f.sf(F, 1, dof))
+        rel = (J0 - J1) / max(J0, 1e-300)
+        if pval > P_VALUE or rel < MIN_REL:
+            reasons.append(f"it removes only {100 * rel:.1f} % of the cost the horizontal wind leaves "
+                           f"(F-test p = {pval:.2g})")
+        agrees, disagreement = _autopilot_vertical(problem.flight, wd)
+        reasons += disagreement
+        if not reasons:
+            inconsistent, informative = _vertical_regimes(problem, base, cand, i_wd)
+            reasons += inconsistent
+            if not reasons and not informative and not agrees:
+                reasons.append("the flight's airspeed and throttle vary too little to tell a vertical "
+                               "wind from a lift or thrust model error, and the recording has no "
+                               "vertical wind estimate of the autopilot's to confirm it")
+    if not reasons:
+        return cand
+    held.held = {"wd": {"fitted": round(wd, 4), "sigma": round(sig, 4) if math.isfinite(sig) else None,
+                        "reason": "; ".join(reasons)}}
+    return held
+
+
+def _autopilot_vertical(flight: Flight, wd: float) -> tuple[bool, list[str]]:
+    """``wd`` against the autopilot's vertical wind estimate: (agrees, [disagreement]).
+
+    Both are empty/False when the recording has no such estimate: no WIND, or a WIND whose
+    vertical part is identically zero (EKF2/EKF3 do not estimate it).
+    """
+    if flight.wind_autopilot is None:
+        return False, []
+    w = flight.wind_autopilot[flight.airborne, 2]
+    w = w[np.isfinite(w)]
+    if not w.size or float(np.max(np.abs(w))) < _AUTOPILOT_NO_VERTICAL_M_S:
+        return False, []
+    ref = float(np.median(w))
+    if abs(wd - ref) > max(0.3, 0.35 * abs(ref)):
+        return False, [f"the autopilot's WIND estimate has a vertical wind of {ref:+.2f} m/s"]
+    return True, []
+
+
+def _vertical_regimes(problem: Problem, base: np.ndarray, cand: Candidate, i_wd: int
+                      ) -> tuple[list[str], list[str]]:
+    """Whether the fitted vertical wind is one air-mass velocity.
+
+    See :func:`_vertical_wind`: the wind is refitted on each half of the windows per split.
+    Returns (reasons it is not: empty when every split agrees, the splits that could have
+    seen a lift or thrust error).
+    """
+    a = problem.flight.arrays
+    speed = a.Va if problem.flight.pitot_ok else np.linalg.norm(a.v_ned, axis=1)
+    wn, we = float(cand.values[0]), float(cand.values[1])
+    w_dir = math.atan2(we, wn) if math.hypot(wn, we) > 0.5 else 0.0
+    x_of = {
+        "airspeed": (_window_means(problem, speed), "m/s", 1.0),
+        "throttle": (_window_means(problem, a.delta_cmd[:, 3]), "%", 100.0),
+        # +1 flying downwind, -1 upwind (north against south without a horizontal wind)
+        "heading": (_window_means(problem, np.cos(a.euler[:, 2] - w_dir)), "", 1.0),
+    }
+    informative = []
+    reasons = []
+    for name in _VERTICAL_SPLITS:
+        x, unit, scale = x_of[name]
+        ok = np.isfinite(x)
+        med = float(np.median(x[ok])) if ok.any() else 0.0
+        halves = (problem.starts[ok & (x <= med)], problem.starts[ok & (x > med)])
+        if min(h.size for h in halves) < 3 or float(np.ptp(x[ok])) < 1e-6:
+            continue
+        fits = [_fit_candidate(problem, base, cand.entries, cand.values, cand.onset_s, starts=h,
+                               max_nfev=6) for h in halves]
+        v_lo, v_hi = (float(f.values[i_wd]) for f in fits)
+        s = float(np.hypot(*(f.sigma[i_wd] if f.sigma.size > i_wd else np.nan for f in fits)))
+        tol = max(3.0 * s, _VERTICAL_TOL_M_S) if math.isfinite(s) else math.inf
+        x_lo, x_hi = float(np.mean(x[ok & (x <= med)])), float(np.mean(x[ok & (x > med)]))
+        if abs(v_hi - v_lo) > tol:
+            label = {"airspeed": "slower and the faster", "throttle": "lower- and the higher-throttle",
+                     "heading": "upwind and the downwind"}[name]
+            where = (f" (mean {name} {x_lo * scale:.0f} and {x_hi * scale:.0f} {unit})"
+                     if name != "heading" else "")
+            reasons.append(f"refitted on the {label} half of the windows it is {v_lo:+.2f} and "
+                           f"{v_hi:+.2f} m/s{where}: an air-mass velocity is the same in every "
+                           "regime, a lift or thrust model error is not")
+            break
+        if name != "heading":
+            x_mid = 0.5 * (x_lo + x_hi)
+            predicted = abs(float(cand.values[i_wd])) * abs(x_hi - x_lo) / max(abs(x_mid), 1e-9)
+            if predicted >= 2.0 * tol:
+                informative.append(name)
+    return reasons, informative
 
 
 @dataclass
@@ -852,6 +1021,15 @@ def explain(problem: Problem, max_effects: int = 2, top_k: int = 3, progress=Non
                 dec2 = _decide(problem, late, cost_now, noise_cost, n_eff)
                 if dec2.significant:
                     dec, cand = dec2, late
+        if cand.entries[0].effect == "wind" and len(cand.entries) == 1:
+            _progress(progress, "vertical wind: its own evidence")
+            held = _vertical_wind(problem, base_theta, cand, n_eff)
+            if held is not cand:
+                dec2 = _decide(problem, held, cost_now, noise_cost, n_eff)
+                if not dec2.significant:  # the wind was its vertical part: nothing left to claim
+                    rejected_best = dec2
+                    break
+                dec, cand = dec2, held
         accepted.append(cand)
         decisions.append(dec)
         base_theta = cand.apply(base_theta)

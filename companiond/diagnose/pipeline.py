@@ -127,9 +127,15 @@ def _sentence(cand: Candidate, flight: Flight) -> str:
     if e.effect == "wind":
         w = np.hypot(vals["wn"], vals["we"])
         frm = (np.degrees(np.arctan2(-vals["we"], -vals["wn"])) + 360) % 360
-        return (f"A steady wind of {w:.1f} m/s from {frm:.0f} deg (vertical {vals['wd']:+.1f} m/s) makes the "
+        held = cand.held.get("wd")
+        vertical = f" (vertical {vals['wd']:+.1f} m/s)" if held is None else ""
+        text = (f"A steady wind of {w:.1f} m/s from {frm:.0f} deg{vertical} makes the "
                 f"recorded ground velocity and attitude consistent with the airframe's aerodynamics{when}; "
                 "the nominal model flies in still air.")
+        if held is not None:
+            text += (f" Its vertical component is held at 0 (the free fit's {held['fitted']:+.2f} m/s is "
+                     f"not claimed: {held['reason']}).")
+        return text
     if e.effect == "actuator_lag":
         return (f"The {t} deflects as if through a first-order lag of {1000 * vals['tau_s']:.0f} ms "
                 f"(+-{1000 * sig['tau_s']:.0f} ms){when}: the aircraft's response trails the {t} "
@@ -184,6 +190,9 @@ def _finding(dec: Decision, fit_before: float, fit_after: float, flight: Flight)
     for _key, name, v, s in param_names_of(cand):
         params[name] = round(v, 5)
         unc[name] = round(s, 5) if np.isfinite(s) else None
+    for name in cand.held:  # held at nominal (0) for want of evidence: in the document as 0
+        params[name] = 0.0
+        unc[name] = None
     expl = _sentence(cand, flight)
     agree = [r for r in dec.reasons if r.startswith("agrees with")]
     if dec.significant and agree:
@@ -196,6 +205,8 @@ def _finding(dec: Decision, fit_before: float, fit_after: float, flight: Flight)
            "score_after": round(fit_after, 4), "explanation": expl, "uncertainty": unc}
     if cand.onset_s is not None and cand.onset_sigma_s is not None:
         out["t_start_uncertainty_s"] = round(float(cand.onset_sigma_s), 2)
+    if cand.held:
+        out["held"] = {k: dict(v) for k, v in cand.held.items()}
     return out
 
 
@@ -360,8 +371,83 @@ def _sparse_residual_terms(problem: Problem, max_terms: int = 3) -> list[str]:
     return out
 
 
+#: Effects that describe the aircraft itself (its surfaces, servos, mass, aerodynamics,
+#: propulsion). Wind is the day's weather and the sensor effects the day's calibration:
+#: an identification fits those as nuisances and does not write them into the airframe.
+_AIRCRAFT_EFFECTS = ("actuator_lag", "actuator_delay", "control_effectiveness", "control_offset",
+                     "moment_bias", "damping_error", "drag_error", "thrust_scale", "mass_error")
+
+
+def _reference_check(decisions: list[Decision], reference: str | Path | Flight, airframe: Airframe,
+                     progress=None) -> list[str]:
+    """A claim the healthy reference flight also needs, or one present from the first sample
+    that the reference does not show, is not a failure of this flight.
+
+    ``reference`` is a healthy recording of the same aircraft (the one the airframe was
+    identified from, ``--identify-from``). Every claimed aircraft effect (see
+    :data:`_AIRCRAFT_EFFECTS`) is refitted on the reference's windows with the same airframe,
+    from the claimed value, and weighed there by the same decision rule (explain._decide):
+
+    - the reference needs it too (significant there, on the same side of nominal): it
+      describes the airframe model or the aircraft's set-up, not this flight: not claimed;
+    - the reference does not need it and it is present from the first sample (no onset):
+      the two recordings differ from take-off on, which a set-up change between them (servo
+      throw or trim, payload, a re-rigged surface) explains as well as damage: the
+      identification does not transfer, which is a note, not a damage claim;
+    - with an onset inside this flight it stays a claim (the aircraft changed in flight).
+
+    Returns notes for the document. Mutates the decisions' ``significant`` and ``reasons``.
+    """
+    from companiond.diagnose.explain import _decide, _effective_tau
+    from companiond.diagnose.flight import RecordingUnusable
+
+    todo = [d for d in decisions if d.significant and d.candidate.entries[0].effect in _AIRCRAFT_EFFECTS]
+    if not todo:
+        return []
+    name = Path(reference.path if isinstance(reference, Flight) else str(reference)).name
+    if progress:
+        progress(f"checking {len(todo)} claim(s) against the healthy reference flight {name}")
+    try:
+        ref_flight = reference if isinstance(reference, Flight) else load_flight(reference, airframe)
+        ref = build_problem(ref_flight, airframe, max_windows=30)
+    except RecordingUnusable as exc:
+        return [f"healthy reference flight not usable for the claims' check: {exc}"]
+    nominal = nominal_params(airframe)
+    r0 = ref.residuals(nominal[None])[0]
+    J0 = float(np.sum(r0**2))
+    n_eff = r0.size / max(_effective_tau(r0), 1.0)
+    notes = []
+    for dec in todo:
+        cand = dec.candidate
+        fit = _fit_candidate(ref, nominal, cand.entries, cand.values, None, max_nfev=6)
+        there = _decide(ref, fit, J0, float(r0.size), n_eff)
+        same_side = all(np.sign(a - p.nominal) == np.sign(b - p.nominal)
+                        for p, a, b in zip(cand.entries[0].params, cand.values, fit.values, strict=False))
+        vals = ", ".join(f"{nm}={v:.3g}" for _k, nm, v, _s in param_names_of(fit))
+        key = f"{cand.entries[0].effect} ({cand.entries[0].target})" if cand.entries[0].target else \
+            cand.entries[0].effect
+        if there.significant and same_side:
+            dec.significant = False
+            dec.reasons.append(f"the healthy reference flight {name} needs it too ({vals} there): it "
+                               "describes the airframe model or the aircraft's set-up, not a failure "
+                               "of this flight")
+            notes.append(f"{key} is found on the healthy reference flight {name} as well: a property "
+                         "of the airframe model, not a finding of this flight")
+        elif cand.onset_s is None:
+            dec.significant = False
+            dec.reasons.append(f"present from the first sample and not on the healthy reference flight "
+                               f"{name} ({vals} there): a set-up difference between the two recordings "
+                               "(servo throw or trim, payload, rigging) explains it as well as damage "
+                               "or another change to the aircraft; the identification does not "
+                               "transfer to this recording")
+            notes.append(f"the airframe identified from {name} does not transfer to this recording: "
+                         f"{key} differs from the first sample on (not a damage finding)")
+    return notes
+
+
 def diagnose_flight(flight: Flight, airframe: Airframe, airframe_name: str, progress=None,
-                    max_effects: int = 2, max_windows: int | None = 60) -> Diagnosis:
+                    max_effects: int = 2, max_windows: int | None = 60,
+                    reference: str | Path | Flight | None = None) -> Diagnosis:
     """Diagnose an already-loaded flight (see :func:`diagnose_recording`)."""
     problem = build_problem(flight, airframe, max_windows=max_windows)
     nominal = nominal_params(airframe)
@@ -380,6 +466,8 @@ def diagnose_flight(flight: Flight, airframe: Airframe, airframe_name: str, prog
         confirmed = _check_evidence(dec, flight)
         if structural_pre and not confirmed:
             _regime_consistency(problem, dec, theta)
+    reference_notes = ([] if reference is None else
+                       _reference_check(accepted, reference, airframe, progress))
     theta = nominal.copy()
 
     def cost(th):
@@ -428,15 +516,19 @@ def diagnose_flight(flight: Flight, airframe: Airframe, airframe_name: str, prog
         "mismatch": mismatch,
         "findings": sig + rest,
         "final": {"fit": fit1, "score": round(score1, 4)},
-        "notes": list(flight.notes),
+        "notes": list(flight.notes) + reference_notes,
         "sensors": compat.document(),
         "method": {
             "windows": int(problem.starts.size), "window_s": round(problem.window_s, 2),
             "rate_hz": round(1.0 / flight.arrays.dt, 2), "channels": list(problem.channels),
             "score": "mean over channels of max(R^2, 0) of windowed output-error simulations",
             "cost_to_noise_before": round(ex.baseline_cost / ex.n_samples, 2),
-            "cost_to_noise_after": round(ex.final_cost / ex.n_samples, 2),
+            # of the claimed model (a finding the checks above refused is not in it)
+            "cost_to_noise_after": round(cost(theta) / ex.n_samples, 2),
             "model_evaluations": int(problem.evals),
+            # the IMU stream's time skew against the attitude stream, measured from the data
+            # (flight.imu_attitude_skew) and removed when resolved
+            "imu_skew": _imu_skew_summary(flight),
             # the residual in physical units beside the noise it is measured against: a
             # nearly noise-free recording (SITL) makes "x noise" large for small errors
             "units": {c: _UNITS[c] for c in problem.channels},
@@ -494,11 +586,26 @@ def _rms_by_channel(problem: Problem, raw: np.ndarray) -> dict[str, float | None
     return out
 
 
+def _imu_skew_summary(flight: Flight) -> dict | None:
+    skew = (flight.extra or {}).get("imu_skew")
+    if skew is None:
+        return None
+    return {"skew_s": _round_sig(float(skew.skew_s)), "sigma_s": _round_sig(float(skew.sigma_s)),
+            "applied": bool(skew.resolved), "reason": skew.reason}
+
+
 def diagnose_recording(path: str | Path, airframe: Airframe, airframe_name: str | None = None,
-                       progress=None, max_effects: int = 2) -> Diagnosis:
-    """Read ``path``, diagnose it against ``airframe``; raises RecordingUnusable."""
+                       progress=None, max_effects: int = 2,
+                       reference: str | Path | None = None) -> Diagnosis:
+    """Read ``path``, diagnose it against ``airframe``; raises RecordingUnusable.
+
+    ``reference``: a healthy recording of the same aircraft (``--identify-from``'s); claims
+    it needs too, or that it lacks while present from this recording's first sample, are
+    notes, not failures (:func:`_reference_check`).
+    """
     flight = load_flight(path, airframe)
-    return diagnose_flight(flight, airframe, airframe_name or airframe.name, progress, max_effects)
+    return diagnose_flight(flight, airframe, airframe_name or airframe.name, progress, max_effects,
+                           reference=reference)
 
 
 def summary_text(doc: dict) -> str:
