@@ -37,6 +37,11 @@ What is measured
   processes and evictable; the target is on VmRSS all the same), and the peak ``ru_maxrss``.
 * At 50 Hz the simulated ArduPlane runs SCHED_LOOP_RATE = 100, since ArduPlane refuses
   streams faster than 0.8 x its loop rate (ARDUPLANE.md).
+* The machine's yardstick, after each daemon measurement (``--repeats`` alternations,
+  pooled): the same simulator and link and stream requests, and per ATTITUDE only a fixed
+  computation of the daemon's median cycle CPU and a real ``sendto``. This shared virtual
+  machine's own latency tail changes from minute to minute (p99 1.1-3.5 ms for that program
+  alone, idle): the daemon's tail is reported as a ratio to it, measured in the same run.
 * The demo's real-time factor: ``companiond demo`` in-process, lockstep, as fast as possible
   (``speedup = inf``) and at its default 8x ceiling.
 """
