@@ -121,6 +121,16 @@ def test_the_edge_of_the_search_is_not_a_skew():
     assert "edge" in skew.reason
 
 
+def test_empty_or_non_finite_streams_give_an_unresolved_skew():
+    empty = np.zeros((0, 3))
+    skew = imu_attitude_skew(np.zeros(0), empty, np.zeros(0), empty)
+    assert not skew.resolved and "too few" in skew.reason
+    t = np.arange(200) * 0.02
+    nan = np.full((200, 3), np.nan)
+    skew = imu_attitude_skew(t, nan, t, nan)  # a sensor that sends only NaN
+    assert not skew.resolved and "too few" in skew.reason
+
+
 def _csv(path, cols):
     names = list(cols)
     np.savetxt(path, np.column_stack([cols[k] for k in names]), delimiter=",",

@@ -243,6 +243,25 @@ def _body_rates_between(t: np.ndarray, euler: np.ndarray) -> np.ndarray:
     ])
 
 
+def _stream_updates(t_s, y) -> tuple[np.ndarray, np.ndarray, float]:
+    """The updates of a sampled stream: finite samples in time order, one per instant, and
+    only those whose value changed (a held sample is no new measurement). Returns (t [s],
+    y (M, C), the fraction of samples that held the previous value)."""
+    t = np.asarray(t_s, float)
+    y = np.asarray(y, float)
+    ok = np.isfinite(t) & np.all(np.isfinite(y), axis=1)
+    t, y = t[ok], y[ok]
+    if not t.size:
+        return t, y, 0.0
+    order = np.argsort(t, kind="stable")
+    t, y = t[order], y[order]
+    keep = np.concatenate([[True], np.diff(t) > 0])
+    t, y = t[keep], y[keep]
+    keep = np.concatenate([[True], np.any(np.diff(y, axis=0) != 0, axis=1)])
+    held = 1.0 - float(np.mean(keep)) if keep.size else 0.0
+    return t[keep], y[keep], held
+
+
 def imu_attitude_skew(t_att_s: np.ndarray, euler: np.ndarray, t_imu_s: np.ndarray,
                       omega_m_b: np.ndarray, search_s: float | None = None,
                       select: tuple[np.ndarray, np.ndarray] | None = None) -> ImuSkew:
@@ -283,31 +302,10 @@ def imu_attitude_skew(t_att_s: np.ndarray, euler: np.ndarray, t_imu_s: np.ndarra
         return ImuSkew(0.0, float("nan"), False, 0, float("nan"), float("nan"), search, reason,
                        held)
 
-    held = 0.0
-
-    ta = np.asarray(t_att_s, float)
-    ea = np.asarray(euler, float)
-    ok = np.isfinite(ta) & np.all(np.isfinite(ea), axis=1)
-    ta, ea = ta[ok], ea[ok]
-    order = np.argsort(ta, kind="stable")
-    ta, ea = ta[order], ea[order]
-    keep = np.concatenate([[True], np.diff(ta) > 0])
-    ta, ea = ta[keep], ea[keep]
     # a stream a reader resampled holds its values: its updates are where they change, known
     # only to within the resampling step (the skew is measured, never applied)
-    keep = np.concatenate([[True], np.any(np.diff(ea, axis=0) != 0, axis=1)])
-    held = 1.0 - float(np.mean(keep)) if keep.size else 0.0
-    ta, ea = ta[keep], ea[keep]
-    tg = np.asarray(t_imu_s, float)
-    wg = np.asarray(omega_m_b, float)
-    ok = np.isfinite(tg) & np.all(np.isfinite(wg), axis=1)
-    tg, wg = tg[ok], wg[ok]
-    order = np.argsort(tg, kind="stable")
-    tg, wg = tg[order], wg[order]
-    keep = np.concatenate([[True], np.diff(tg) > 0])
-    tg, wg = tg[keep], wg[keep]
-    keep = np.concatenate([[True], np.any(np.diff(wg, axis=0) != 0, axis=1)])
-    tg, wg = tg[keep], wg[keep]
+    ta, ea, held = _stream_updates(t_att_s, euler)
+    tg, wg, _ = _stream_updates(t_imu_s, omega_m_b)
     if ta.size < _SKEW_MIN_INTERVALS or tg.size < _SKEW_MIN_INTERVALS:
         return fail("too few attitude or gyro samples")
     dta = np.diff(ta)

@@ -577,6 +577,24 @@ def _scale_of(coeff: str, template: float, value: float) -> float:
     return max(abs(template), abs(value), _FLOOR[fam])
 
 
+def _robust_lstsq(X: np.ndarray, y: np.ndarray, lengths
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Least squares, then again without the samples whose residual is beyond 4 robust
+    sigmas (spikes, glitches: few; segment lengths are kept so lags stay within segments).
+
+    Returns the estimate, its residual (0 at the samples left out), the kept-sample mask and
+    the coloured-residual covariance of the estimate (Morelli & Klein,
+    :func:`colored_covariance`)."""
+    theta, *_ = np.linalg.lstsq(X, y, rcond=None)
+    e = y - X @ theta
+    mad = 1.4826 * np.median(np.abs(e - np.median(e)))
+    w = np.abs(e) <= 4.0 * max(mad, 1e-12)
+    Xw = X * w[:, None]
+    theta, *_ = np.linalg.lstsq(Xw, y * w, rcond=None)
+    e = (y - X @ theta) * w
+    return theta, e, w, colored_covariance(Xw, e, lengths)
+
+
 def _vif(X: np.ndarray, names: list[str]) -> dict[str, float]:
     """Variance inflation factor ``1 / (1 - R_j^2)`` of every non-constant column, ``R_j^2``
     that of the column regressed on all the others (Klein & Morelli 5.4); ``inf`` for an
@@ -617,17 +635,7 @@ def _regress(eq: str, sig: dict, template, held: dict[str, str]):
         if not free:
             return {}, {}, 0.0
         X = np.column_stack([X_all[r] for _, r in free])
-        yy = y
-        theta, *_ = np.linalg.lstsq(X, yy, rcond=None)
-        e = yy - X @ theta
-        # robust: samples whose residual is beyond 4 robust sigmas (spikes, glitches) are left
-        # out (their count is small; segment lengths are kept so lags stay within segments)
-        mad = 1.4826 * np.median(np.abs(e - np.median(e)))
-        w = np.abs(e) <= 4.0 * max(mad, 1e-12)
-        Xw = X * w[:, None]
-        theta, *_ = np.linalg.lstsq(Xw, yy * w, rcond=None)
-        e = (yy - X @ theta) * w
-        cov = colored_covariance(Xw, e, lengths)
+        theta, e, w, cov = _robust_lstsq(X, y, lengths)
         sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
         names = [r for _, r in free]
         vif = _vif(X[w], names)
@@ -735,14 +743,7 @@ def _throw_asymmetry(sig: dict, template, held: dict[str, str]
         others = [f"abs_{r}" for _, r in _EQUATIONS[eq] if r in _ASYMMETRY and r != reg]
         names = [r for _, r in terms] + list(_ASYM_CONTROLS.get(eq, ())) + others + [key]
         X = np.column_stack([sig["X"][eq][r] for r in names])
-        theta, *_ = np.linalg.lstsq(X, y, rcond=None)
-        e = y - X @ theta
-        mad = 1.4826 * np.median(np.abs(e - np.median(e)))
-        w = np.abs(e) <= 4.0 * max(mad, 1e-12)
-        Xw = X * w[:, None]
-        theta, *_ = np.linalg.lstsq(Xw, y * w, rcond=None)
-        e = (y - X @ theta) * w
-        cov = colored_covariance(Xw, e, sig["segments"])
+        theta, _, w, cov = _robust_lstsq(X, y, sig["segments"])
         vif = _vif(X[w], names)[key]
         i_lin, i_abs = names.index(reg), len(names) - 1
         c_lin, c_abs = float(theta[i_lin]), float(theta[i_abs])
