@@ -493,7 +493,7 @@ async def _measure(rate_hz: float, seconds: float, data_dir: Path, profile: bool
                 sent = daemon.setpoints_sent - cycles0
                 lat = np.sort(np.asarray(daemon.latency))  # the ring holds them all
                 run_p50, run_p99 = daemon.latency.quantiles((0.5, 0.99))
-                cpu_cycle = sorted(cycle_cpu)
+                cpu_cycle = list(cycle_cpu)
                 engaged = daemon.engagement.value
                 events = [f"{e.kind} {e.old} -> {e.new}: {e.reason}" for e in daemon.events[-3:]]
             finally:
@@ -507,19 +507,11 @@ async def _measure(rate_hz: float, seconds: float, data_dir: Path, profile: bool
             profiler.close()
             profiler.report()
 
-    def rank(q: float, n: int) -> int:  # nearest rank, as LatencyStats.quantiles
-        return min(n - 1, max(0, math.ceil(q * n) - 1))
-
-    def pct(q: float) -> float:
-        return lat[rank(q, lat.size)] * 1e3 if lat.size else math.nan
-
-    def cpct(q: float) -> float:
-        return cpu_cycle[rank(q, len(cpu_cycle))] * 1e3 if cpu_cycle else math.nan
-
-    return {"cycle_cpu_p50_ms": cpct(0.5), "cycle_cpu_p99_ms": cpct(0.99),
-            "rate_hz": rate_hz, "setpoint_hz": sent / wall, "p50_ms": pct(0.5),
-            "p99_ms": pct(0.99), "max_ms": lat[-1] * 1e3 if lat.size else math.nan,
-            "over_2ms": float(np.mean(lat > 2e-3)) if lat.size else math.nan,
+    p50, p99, over = _percentiles_ms(lat)
+    cpu50, cpu99, _ = _percentiles_ms(cpu_cycle)
+    return {"cycle_cpu_p50_ms": cpu50, "cycle_cpu_p99_ms": cpu99,
+            "rate_hz": rate_hz, "setpoint_hz": sent / wall, "p50_ms": p50,
+            "p99_ms": p99, "max_ms": lat[-1] * 1e3 if lat.size else math.nan, "over_2ms": over,
             "hist_p50_ms": run_p50 * 1e3, "hist_p99_ms": run_p99 * 1e3,
             "cpu_share": cpu / wall, **_memory_mb(), "steal": steal, "load": load,
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,

@@ -14,7 +14,7 @@ EXPECTED = {
     "builtin_airframe_names", "load_airframe", "parse_airframe", "pwm_from_surfaces",
     "servo_map_from_params", "surfaces_from_pwm",
     # frames
-    "R_ned_b_from_euler", "R_ned_b_from_quaternion", "euler_from_quaternion",
+    "R_ned_b_from_euler", "R_ned_b_from_quaternion", "body_rates_from_euler_rates", "euler_from_quaternion",
     "euler_rates_from_body_rates", "geodetic_from_ned", "ned_from_geodetic",
     "quaternion_from_euler", "quaternion_normalise", "wrap_pi",
     # dynamics

@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 from companiond.model.frames import (
     R_ned_b_from_euler,
     R_ned_b_from_quaternion,
+    body_rates_from_euler_rates,
     euler_from_quaternion,
     euler_rates_from_body_rates,
     quaternion_from_euler,
@@ -105,3 +106,6 @@ def test_euler_rates_agree_with_the_quaternion_kinematics(phi, theta, p, q, r):
     numeric = wrap_pi(plus - minus) / (2 * h)
     np.testing.assert_allclose(euler_rates_from_body_rates(phi, theta, p, q, r), numeric,
                                atol=1e-5 * (1 + np.abs(numeric).max()))
+    # and back: the body rates from those Euler rates
+    np.testing.assert_allclose(body_rates_from_euler_rates(phi, theta, *numeric), (p, q, r),
+                               atol=1e-4 * (1 + np.abs(numeric).max()))

@@ -871,7 +871,8 @@ def _vertical_regimes(problem: Problem, base: np.ndarray, cand: Candidate, i_wd:
     """
     a = problem.flight.arrays
     speed = a.Va if problem.flight.pitot_ok else np.linalg.norm(a.v_ned, axis=1)
-    wn, we = float(cand.values[0]), float(cand.values[1])
+    value = dict(zip((p.json_name for p in cand.entries[0].params), cand.values, strict=True))
+    wn, we = float(value["wn"]), float(value["we"])
     w_dir = math.atan2(we, wn) if math.hypot(wn, we) > 0.5 else 0.0
     x_of = {
         "airspeed": (_window_means(problem, speed), "m/s", 1.0),

@@ -34,7 +34,7 @@ import numpy as np
 
 from companiond.diagnose.model import OUTPUT_CHANNELS, FlightArrays
 from companiond.model.airframe import Airframe, servo_map_from_params, surfaces_from_pwm
-from companiond.model.frames import ned_from_geodetic
+from companiond.model.frames import body_rates_from_euler_rates, ned_from_geodetic, wrap_pi
 
 __all__ = [
     "Flight", "ImuSkew", "RecordingUnusable", "flight_from_series", "imu_attitude_skew", "load_flight",
@@ -232,15 +232,10 @@ def _body_rates_between(t: np.ndarray, euler: np.ndarray) -> np.ndarray:
     """
     dt = np.diff(t)
     d = np.diff(euler, axis=0)
-    d[:, 2] = (d[:, 2] + np.pi) % (2.0 * np.pi) - np.pi  # heading across +-pi
+    d[:, 2] = wrap_pi(d[:, 2])  # heading across +-pi
     phid, thd, psid = (d / dt[:, None]).T
-    phi = euler[:-1, 0] + 0.5 * d[:, 0]
-    th = euler[:-1, 1] + 0.5 * d[:, 1]
-    return np.column_stack([
-        phid - np.sin(th) * psid,
-        np.cos(phi) * thd + np.sin(phi) * np.cos(th) * psid,
-        -np.sin(phi) * thd + np.cos(phi) * np.cos(th) * psid,
-    ])
+    mid = euler[:-1] + 0.5 * d
+    return np.column_stack(body_rates_from_euler_rates(mid[:, 0], mid[:, 1], phid, thd, psid))
 
 
 def _stream_updates(t_s, y) -> tuple[np.ndarray, np.ndarray, float]:

@@ -929,15 +929,6 @@ _OE_EXTRA = (("C_D_p", 0.05), ("geometry.e", 0.5), ("propulsion.thrust_gain", 0.
              ("propulsion.speed_gain", 0.5), ("propulsion.V_max", 0.3))
 #: Prior standard deviation of an equation coefficient [fraction of max(|template|, floor)].
 _PRIOR_REL = 1.0
-#: Fit a first-order lag of the thrust behind the throttle as a nuisance of the output error
-#: (engine and propeller spool-up), reported as ``method["thrust_lag_s"]``. Off: the airframe
-#: has no field for it, so the written coefficients would be fitted for a lag the diagnosis
-#: does not fly. Measured on the JSBSim c172p (piston engine, lag ~1.5 s), second half with
-#: the true wind: the first half's fit fell from 82x to 45x the noise and the lift became
-#: physical (C_L_alpha 6.7 instead of 10.5; JSBSim 5.33), but the written airframe predicted
-#: the unseen half worse without the lag (157x against 122x) and better with it (71x).
-#: Turn on once the airframe can carry a thrust lag.
-THROTTLE_LAG_NUISANCE = False
 #: Output-error iterations (function evaluations of least_squares).
 OE_MAX_NFEV = 15
 
@@ -1003,8 +994,6 @@ def _oe_residuals(problem, airframe: Airframe, names: list[str], X: np.ndarray, 
     P = np.repeat(nominal_params(airframe)[None], C, axis=0)
     P[:, param_index("wind_n"):param_index("wind_n") + 3] = nuisance[:, :3]
     P[:, param_index("pitot_gain")] = nuisance[:, 3]
-    if nuisance.shape[1] > 4:
-        P[:, param_index("tau_t")] = np.maximum(nuisance[:, 4], 0.0)
     with np.errstate(all="ignore"):
         pred, meas = simulate_windows(problem.flight.arrays, starts, problem.n_steps, af, P,
                                       problem.substeps)
@@ -1097,10 +1086,10 @@ def _output_error(flight: Flight, template: Airframe, airframe: Airframe, values
     w_ev, _ = _wind_evidence(flight)
     w0 = np.zeros(3) if w_ev is None else np.asarray(w_ev, float)
     use_pitot = "Va" in problem.channels
-    nu0 = np.concatenate([w0, [1.0, 0.0]])
+    nu0 = np.concatenate([w0, [1.0]])
     nc = len(names)
     x0 = np.concatenate([x0, nu0])
-    xs = np.concatenate([0.05 * prior_sd, [0.3, 0.3, 0.1, 0.01, 0.05]])
+    xs = np.concatenate([0.05 * prior_sd, [0.3, 0.3, 0.1, 0.01]])
     free = np.ones(x0.size, bool)
     # a steady vertical wind over a whole flight is not physical (contracts: |wd| <= 2 m/s
     # and rarely more than a few tenths): as a free nuisance it would soak up lift and
@@ -1109,9 +1098,6 @@ def _output_error(flight: Flight, template: Airframe, airframe: Airframe, values
     free[nc + 2] = False
     if not use_pitot:
         free[nc + 3] = False
-    thr = flight.arrays.delta_cmd[flight.airborne, 3]
-    if not (THROTTLE_LAG_NUISANCE and axial and thr.size and np.std(thr) >= 0.02):
-        free[nc + 4] = False
 
     def rows_of(x):
         return x[:, :nc], x[:, nc:]
@@ -1127,8 +1113,6 @@ def _output_error(flight: Flight, template: Airframe, airframe: Airframe, values
         """Physical bounds of column ``j`` of the full vector."""
         if j == nc + 3:
             return 0.5, 1.5
-        if j == nc + 4:  # thrust lag [s]
-            return 0.0, 3.0
         if j >= nc:
             return -np.inf, np.inf
         k = names[j]
@@ -1255,8 +1239,6 @@ def _output_error(flight: Flight, template: Airframe, airframe: Airframe, values
     info["wind_ned"] = [round(float(v), 2) for v in x_best[nc:nc + 3]]
     if use_pitot:
         info["airspeed_sensor_gain"] = round(float(x_best[nc + 3]), 4)
-    if free[nc + 4]:
-        info["thrust_lag_s"] = round(float(x_best[nc + 4]), 3)
     # every fitted value goes into the airframe (the prior-dominated ones too: the fit is joint)
     af = _apply(airframe, {k: float(x_best[j]) for j, k in enumerate(names)})
     return af, new_vals, new_sig, info

@@ -41,6 +41,7 @@ _EXPORTS: dict[str, str] = {
     "R_ned_b_from_euler": "frames",
     "R_ned_b_from_quaternion": "frames",
     "euler_from_quaternion": "frames",
+    "body_rates_from_euler_rates": "frames",
     "euler_rates_from_body_rates": "frames",
     "geodetic_from_ned": "frames",
     "ned_from_geodetic": "frames",

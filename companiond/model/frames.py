@@ -22,6 +22,7 @@ from companiond.model.constants import WGS84_A, WGS84_F
 __all__ = [
     "R_ned_b_from_euler",
     "R_ned_b_from_quaternion",
+    "body_rates_from_euler_rates",
     "euler_from_quaternion",
     "euler_rates_from_body_rates",
     "geodetic_from_ned",
@@ -115,6 +116,17 @@ def euler_rates_from_body_rates(phi, theta, p, q, r):
     theta_dot = cph * q - sph * r
     psi_dot = (sph * q + cph * r) / cth
     return phi_dot, theta_dot, psi_dot
+
+
+def body_rates_from_euler_rates(phi, theta, phi_dot, theta_dot, psi_dot):
+    """``(p, q, r)`` [rad/s] from 3-2-1 Euler angle rates [rad/s]: the inverse of
+    :func:`euler_rates_from_body_rates` (B&M eq. 3.2; Stevens & Lewis eq. 1.4-4 inverted)."""
+    sph, cph = np.sin(phi), np.cos(phi)
+    sth, cth = np.sin(theta), np.cos(theta)
+    p = phi_dot - sth * psi_dot
+    q = cph * theta_dot + sph * cth * psi_dot
+    r = -sph * theta_dot + cph * cth * psi_dot
+    return p, q, r
 
 
 def _prime_vertical_radius(lat_rad):
