@@ -58,6 +58,7 @@ import multiprocessing as mp
 import resource
 import socket
 import tempfile
+import threading
 import time
 from collections import defaultdict
 from pathlib import Path
@@ -76,12 +77,14 @@ def _free_tcp_port() -> int:
 
 
 def _sim_process(port_daemon: int, port_gcs: int, loop_rate_hz: int, seconds: float,
-                 niceness: int = 0) -> None:
+                 niceness: int = 0, cpus: set[int] | None = None) -> None:
     """The simulated vehicle, in its own process, at real time (at ``niceness``, whatever
-    the benchmark's own)."""
+    the benchmark's own; on ``cpus`` if given)."""
     import os
 
     os.setpriority(os.PRIO_PROCESS, 0, niceness)
+    if cpus:
+        os.sched_setaffinity(0, cpus)
     from companiond.demo import _free_port  # noqa: F401 - warms the same imports
     from sim_bridge.bridge import SimBridge
     from sim_bridge.scenario import load_scenario
@@ -95,6 +98,39 @@ def _sim_process(port_daemon: int, port_gcs: int, loop_rate_hz: int, seconds: fl
         asyncio.run(bridge.run(speedup=1.0, duration_s=seconds))
     finally:
         bridge.close()
+
+
+def _isolate_loop_thread(cpu: int | None) -> set[int] | None:
+    """Pin this (the event loop's) thread to ``cpu`` and every other thread of the process to
+    the remaining CPUs, as ``CPUAffinity=`` plus a board's ``isolcpus`` would: the simulator,
+    zenoh's threads and the collector's neighbours then never wake on the loop's core. The
+    CPUs left for the others, or None when not isolating."""
+    import os
+
+    if cpu is None:
+        return None
+    _unpin_threads()
+    others = set(os.sched_getaffinity(0)) - {cpu}
+    if cpu not in os.sched_getaffinity(0) or not others:
+        raise SystemExit(f"--isolate-cpu {cpu}: needs that CPU and at least one other "
+                         f"(this process may use {sorted(os.sched_getaffinity(0))})")
+    me = threading.get_native_id()
+    for tid in os.listdir("/proc/self/task"):
+        if int(tid) != me:
+            with contextlib.suppress(ProcessLookupError):
+                os.sched_setaffinity(int(tid), others)
+    os.sched_setaffinity(0, {cpu})
+    return others
+
+
+def _unpin_threads() -> None:
+    """Every thread of this process back on every CPU the machine has."""
+    import os
+
+    every = set(range(os.cpu_count() or 1))
+    for tid in os.listdir("/proc/self/task"):
+        with contextlib.suppress(ProcessLookupError, OSError):
+            os.sched_setaffinity(int(tid), every)
 
 
 def _cpu_ticks() -> tuple[int, int]:
@@ -404,8 +440,8 @@ class Profiler:
 
 
 async def _measure(rate_hz: float, seconds: float, data_dir: Path, profile: bool = False,
-                   keep_gcs: bool = False, sim_niceness: int = 0, fifo: int = 0
-                   ) -> dict[str, float]:
+                   keep_gcs: bool = False, sim_niceness: int = 0, fifo: int = 0,
+                   isolate_cpu: int | None = None) -> dict[str, float]:
     import os
 
     import numpy as np
@@ -425,9 +461,6 @@ async def _measure(rate_hz: float, seconds: float, data_dir: Path, profile: bool
         bus=BusConfig(listen=[f"tcp/127.0.0.1:{port_bus}"]),
         logging=LoggingConfig(data_dir=str(data_dir)),
     )
-    sim = mp.get_context("spawn").Process(
-        target=_sim_process, args=(port_daemon, port_gcs, loop_rate, seconds + 60.0,
-                                   sim_niceness), daemon=True)
     link_config = LinkConfig(tlog_path=str(tlog_path(data_dir)))
     async with open_link(config.vehicle.link, link_config) as link, \
             Bus(config.bus, "bench") as bus, contextlib.AsyncExitStack() as gcs_stack:
@@ -459,6 +492,10 @@ async def _measure(rate_hz: float, seconds: float, data_dir: Path, profile: bool
             return out
 
         daemon.cycle = timed_cycle
+        sim = mp.get_context("spawn").Process(
+            target=_sim_process, args=(port_daemon, port_gcs, loop_rate, seconds + 60.0,
+                                       sim_niceness, _isolate_loop_thread(isolate_cpu)),
+            daemon=True)
         sim.start()
         if fifo:  # this (the event loop's) thread only: zenoh's threads and the sim keep theirs
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(fifo))
@@ -501,6 +538,8 @@ async def _measure(rate_hz: float, seconds: float, data_dir: Path, profile: bool
             await run
         if fifo:
             os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        if isolate_cpu is not None:
+            _unpin_threads()
         sim.terminate()
         sim.join(5.0)
         if profiler is not None:
@@ -554,7 +593,8 @@ def _timed_once(fn, *args) -> float:
 
 
 async def _baseline(rate_hz: float, seconds: float, data_dir: Path, work_s: float,
-                    sim_niceness: int = 0, fifo: int = 0) -> dict[str, float]:
+                    sim_niceness: int = 0, fifo: int = 0, isolate_cpu: int | None = None
+                    ) -> dict[str, float]:
     """The same run's yardstick for the daemon's latency tail: this machine's.
 
     The same simulator process, the same link (``hal.links.MavlinkLink``: decode, queue,
@@ -579,13 +619,14 @@ async def _baseline(rate_hz: float, seconds: float, data_dir: Path, work_s: floa
         vehicle=VehicleConfig(link=f"udpin:127.0.0.1:{port}", name="bench", stream_rate_hz=rate_hz),
         control=ControlConfig(rate_hz=rate_hz))
     loop_rate = 100 if rate_hz > 40 else 50
-    sim = mp.get_context("spawn").Process(
-        target=_sim_process, args=(port, _free_udp_port(), loop_rate, seconds + 60.0, sim_niceness),
-        daemon=True)
     work = _calibrated_work(work_s)
     setpoint = AttitudeSetpoint(roll_rad=0.1, pitch_rad=0.05, thrust=0.5, valid_until_s=math.inf)
     latency: list[float] = []
     async with open_link(config.vehicle.link, LinkConfig(tlog_path=str(tlog_path(data_dir)))) as link:
+        sim = mp.get_context("spawn").Process(
+            target=_sim_process, args=(port, _free_udp_port(), loop_rate, seconds + 60.0,
+                                       sim_niceness, _isolate_loop_thread(isolate_cpu)),
+            daemon=True)
         sim.start()
         if fifo:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(fifo))
@@ -614,6 +655,8 @@ async def _baseline(rate_hz: float, seconds: float, data_dir: Path, work_s: floa
             gc.unfreeze()
             if fifo:
                 os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+            if isolate_cpu is not None:
+                _unpin_threads()
             sim.terminate()
             sim.join(5.0)
     p50, p99, over = _percentiles_ms(latency)
@@ -709,6 +752,11 @@ def main() -> None:
     parser.add_argument("--fifo", type=int, default=0, metavar="PRIO",
                         help="run the daemon's event-loop thread SCHED_FIFO at this priority "
                              "(as CPUSchedulingPolicy=fifo in a systemd unit would; needs root)")
+    parser.add_argument("--isolate-cpu", type=int, default=None, metavar="CPU",
+                        help="pin the daemon's event-loop thread to this CPU and everything "
+                             "else (the simulator, zenoh's and the collector's threads) to the "
+                             "others, as a board's CPUAffinity= and isolcpus would; the "
+                             "yardstick likewise")
     parser.add_argument("--baseline-seconds", type=float, default=None, metavar="S",
                         help="after each rate, the machine's yardstick for S seconds (default: "
                              "as --seconds; 0: skip): the same link and simulator, a fixed "
@@ -753,6 +801,7 @@ def main() -> None:
         print(f"daemon cycle latency with the full stack (sim in another process, real time, "
               f"{args.seconds:g} s engaged per rate; daemon at niceness "
               f"{os.getpriority(os.PRIO_PROCESS, 0)}{f', SCHED_FIFO {args.fifo}' if args.fifo else ''}"
+              f"{f', loop thread alone on CPU {args.isolate_cpu}' if args.isolate_cpu is not None else ''}"
               f"{', scipy.stats stubbed' if args.stub_scipy_stats else ''})")
         print("  rate   setpoints   p50 [ms]   p99 [ms]   max [ms]   CPU [% of a core]   "
               "VmRSS [MB] (peak) = RssAnon + RssFile")
@@ -760,7 +809,8 @@ def main() -> None:
             pooled_daemon, pooled_yard = [], []
             for rep in range(args.repeats):
                 r = asyncio.run(_measure(rate, args.seconds, tmp / f"r{rate:g}-{rep}", args.profile,
-                                         args.keep_gcs, sim_niceness, args.fifo))
+                                         args.keep_gcs, sim_niceness, args.fifo,
+                                         args.isolate_cpu))
                 pooled_daemon.append(r["latencies_s"])
                 print(f"  {rate:4.0f}   {r['setpoint_hz']:6.1f} Hz   {r['p50_ms']:7.3f}    "
                       f"{r['p99_ms']:7.3f}    {r['max_ms']:7.2f}        {100 * r['cpu_share']:5.1f}"
@@ -778,7 +828,8 @@ def main() -> None:
                 if args.baseline_seconds > 0:
                     work_s = r["cycle_cpu_p50_ms"] * 1e-3
                     b = asyncio.run(_baseline(rate, args.baseline_seconds, tmp / f"b{rate:g}-{rep}",
-                                              work_s, sim_niceness, args.fifo))
+                                              work_s, sim_niceness, args.fifo,
+                                              args.isolate_cpu))
                     pooled_yard.append(b["latencies_s"])
                     print(f"         then the machine's yardstick (same sim, same link, a fixed "
                           f"{1e3 * work_s:.2f} ms computation per ATTITUDE): p50 {b['p50_ms']:.3f} "

@@ -177,10 +177,10 @@ class Identified:
                            else f"template value kept: {why}")
         for k, v in self.sigma.items():
             if k.startswith("servos.") and k.endswith(".asymmetry"):
-                from companiond.model.airframe import _THROW
+                from companiond.model.airframe import THROW_KEY
 
                 surface = k.split(".")[1]
-                out[f"actuators.{_THROW[surface]}"] = (
+                out[f"actuators.{THROW_KEY[surface]}"] = (
                     f"larger side's throw: the {surface} deflects delta (1 {self.values[k]:+.3f} "
                     f"sign(delta)) +- {v:.2g} per logged delta, servo endpoints moved to match; "
                     f"identified by {how} from {self.source}")
@@ -794,18 +794,18 @@ def _with_throw_asymmetry(airframe: Airframe, asym: dict[str, tuple[float, float
     the servo endpoints move outwards (``pwm_min`` / ``pwm_max``) so that the normalised
     servo reaches ``(1 + a s)/(1 + |a|) <= 1`` at the old endpoint: no new saturation.
     """
-    from companiond.model.airframe import _BOOK_SIGN, _THROW
+    from companiond.model.airframe import BOOK_SIGN, THROW_KEY
 
     servos, act = {}, {}
     for surface, (a, _, _) in asym.items():
         sv = getattr(airframe.servos, surface)
-        book = _BOOK_SIGN[surface] * (-1.0 if sv.reversed else 1.0)  # sign of delta above trim
+        book = BOOK_SIGN[surface] * (-1.0 if sv.reversed else 1.0)  # sign of delta above trim
         f_hi, f_lo = 1.0 + a * book, 1.0 - a * book
         big = 1.0 + abs(a)
         trim = sv.pwm_trim
         servos[surface] = dataclasses.replace(sv, pwm_max=trim + (sv.pwm_max - trim) * big / f_hi,
                                               pwm_min=trim - (trim - sv.pwm_min) * big / f_lo)
-        act[_THROW[surface]] = getattr(airframe.actuators, _THROW[surface]) * big
+        act[THROW_KEY[surface]] = getattr(airframe.actuators, THROW_KEY[surface]) * big
     return dataclasses.replace(airframe, servos=dataclasses.replace(airframe.servos, **servos),
                                actuators=dataclasses.replace(airframe.actuators, **act))
 

@@ -23,6 +23,9 @@ from typing import Any
 import numpy as np
 
 __all__ = [
+    "BOOK_SIGN",
+    "SURFACES",
+    "THROW_KEY",
     "Actuators",
     "Aero",
     "Airframe",
@@ -343,8 +346,9 @@ def _check_physical(a: Airframe) -> None:
 
 #: Book sign of a positive (above-trim) ArduPilot output: roll right = +delta_a,
 #: pitch up = -delta_e, yaw right = -delta_r.
-_BOOK_SIGN = {"aileron": 1.0, "elevator": -1.0, "rudder": -1.0}
-_THROW = {"aileron": "delta_a_max", "elevator": "delta_e_max", "rudder": "delta_r_max"}
+BOOK_SIGN = {"aileron": 1.0, "elevator": -1.0, "rudder": -1.0}
+#: The ``[actuators]`` key holding each surface's throw (its deflection at full output) [rad].
+THROW_KEY = {"aileron": "delta_a_max", "elevator": "delta_e_max", "rudder": "delta_r_max"}
 SURFACES = ("elevator", "aileron", "rudder", "throttle")  # the column order of delta
 
 
@@ -385,8 +389,8 @@ def surfaces_from_pwm(
             t = np.clip(1.0 - t if servo.reversed else t, 0.0, 1.0)
             out.append(t)
         else:
-            throw = getattr(airframe.actuators, _THROW[surface])
-            out.append(_BOOK_SIGN[surface] * _normalised_servo(pwm, servo) * throw)
+            throw = getattr(airframe.actuators, THROW_KEY[surface])
+            out.append(BOOK_SIGN[surface] * _normalised_servo(pwm, servo) * throw)
     return np.stack(np.broadcast_arrays(*out), axis=-1)
 
 
@@ -406,8 +410,8 @@ def pwm_from_surfaces(delta, airframe: Airframe, servos: ServoMap | None = None)
             t = 1.0 - t if servo.reversed else t
             out[servo.channel] = servo.pwm_min + t * (servo.pwm_max - servo.pwm_min)
             continue
-        throw = getattr(airframe.actuators, _THROW[surface])
-        s = np.clip(d / (_BOOK_SIGN[surface] * throw), -1.0, 1.0)
+        throw = getattr(airframe.actuators, THROW_KEY[surface])
+        s = np.clip(d / (BOOK_SIGN[surface] * throw), -1.0, 1.0)
         s = -s if servo.reversed else s
         trim = servo.pwm_trim
         out[servo.channel] = np.where(
