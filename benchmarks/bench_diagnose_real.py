@@ -252,6 +252,7 @@ SITL = Path("/work/shared/data/sitl/arduplane-guided-wind4/flight.tlog")
 if not SITL.exists():
     SITL = REPO.parent / "shared" / "data" / "sitl" / "arduplane-guided-wind4" / "flight.tlog"
 SITL_SPLIT_S = 150.0
+SITL_PLANE = REPO / "companiond" / "diagnose" / "airframes" / "sitl_plane.toml"
 
 
 def channel_table(doc: dict) -> list[str]:
@@ -310,6 +311,13 @@ def run_sitl(out: Path) -> None:
     doc, dt, err = diagnose(rec, out / "sitl_ident.json", None, f"{SITL}@0:{SITL_SPLIT_S:g}")
     print_doc(doc, err, dt,
               f"{SITL_SPLIT_S:g} s - end, identified on 0-{SITL_SPLIT_S:g} s (Aerosonde template)")
+    # SITL's own physics (SIM_Plane) transcribed into the airframe format: what the model
+    # family can do on this flight with the right coefficients, and identification from them
+    doc, dt, err = diagnose(rec, out / "sitl_plane_nominal.json", SITL_PLANE)
+    print_doc(doc, err, dt, f"{SITL_SPLIT_S:g} s - end against sitl_plane.toml (SIM_Plane transcribed)")
+    doc, dt, err = diagnose(rec, out / "sitl_plane_ident.json", SITL_PLANE, f"{SITL}@0:{SITL_SPLIT_S:g}")
+    print_doc(doc, err, dt,
+              f"{SITL_SPLIT_S:g} s - end, identified on 0-{SITL_SPLIT_S:g} s (sitl_plane.toml template)")
 
 
 def run_jsbsim(out: Path) -> None:
