@@ -324,3 +324,4 @@ def test_symmetric_throws_are_not_made_asymmetric(identified, monkeypatch):
     notes = ide.method["throw_asymmetry"]
     assert any("windows do not confirm" in v for v in notes.values()), notes
     assert not [k for k in ide.values if k.endswith(".asymmetry")] and ide.airframe.servos == af.servos
+

@@ -17,7 +17,9 @@ Identification*, 2nd ed., sec. 10.2, the "flight path reconstruction"):
   ``v_air_b = R_ned_b^T (v_ned - w_ned)``, ``Va = K_Va |v_air_b|``,
   ``alpha_m = K_alpha atan2(w, u) + delta_alpha``,
   ``beta_m = K_beta asin(v / |v_air_b|) + delta_beta`` (K&M eq. 10.7; the alpha/beta forms are
-  ArduPilot's own, ``AP_AHRS::update_AOA_SSA``).
+  ArduPilot's own, ``AP_AHRS::update_AOA_SSA``); the recorded airspeed is the firmware's
+  filtered one, so when its first-order lag was measured (flight.airspeed_lag,
+  ``CompatibilityConfig.airspeed_lag_s``) the reconstructed airspeed is lagged the same way.
 
 Integrating these from the measured rates and accelerations, with unknown sensor errors
 (accelerometer biases, gyro biases, air-data scale factors and offsets), a steady
@@ -202,6 +204,10 @@ class CompatibilityConfig:
     vane_position_b: tuple[float, float, float] | None = None  # alpha/beta sensor from the CG [m]
     held_values: tuple[tuple[str, float], ...] = ()  # parameters held at these values
     fixed_initial: tuple[str, ...] = ()  # initial states held at the first sample (phi0 ... h0)
+    #: time constant of the airspeed stream's own filter [s] (``FlightArrays.airspeed_lag_s``,
+    #: measured by flight.airspeed_lag): the reconstructed airspeed is passed through the
+    #: same first-order lag, started from the recorded airspeed at each window's start
+    airspeed_lag_s: float = 0.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -329,6 +335,7 @@ class _Data:
     lengths: np.ndarray  # (S,)
     outputs: tuple[str, ...]
     vane_b: np.ndarray | None = None  # (3,) alpha/beta sensor position from the CG [m, body]
+    airspeed_lag_s: float = 0.0  # [s] the airspeed stream's first-order lag
 
 
 def _pad(a: np.ndarray, L: int) -> np.ndarray:
@@ -338,7 +345,8 @@ def _pad(a: np.ndarray, L: int) -> np.ndarray:
     return np.concatenate([a, tail], axis=0)
 
 
-def _pack(segments: Sequence[Segment], outputs: tuple[str, ...], vane_b=None) -> _Data:
+def _pack(segments: Sequence[Segment], outputs: tuple[str, ...], vane_b=None,
+          airspeed_lag_s: float = 0.0) -> _Data:
     L = max(s.n for s in segments)
     dt = segments[0].dt_s
     omega = np.stack([_pad(s.omega_m_b, L) for s in segments])
@@ -354,7 +362,8 @@ def _pack(segments: Sequence[Segment], outputs: tuple[str, ...], vane_b=None) ->
             y[i, : s.n, j] = np.where(ok, v, 0.0)
             valid[i, : s.n, j] = ok
     vane = None if vane_b is None or not np.any(vane_b) else np.asarray(vane_b, float)
-    return _Data(omega, f, y, valid, dt, np.array([s.n for s in segments]), outputs, vane)
+    return _Data(omega, f, y, valid, dt, np.array([s.n for s in segments]), outputs, vane,
+                 float(airspeed_lag_s))
 
 
 def _reconstruct(sensor: np.ndarray, names: tuple[str, ...], ic: np.ndarray, data: _Data,
@@ -419,7 +428,15 @@ def _reconstruct(sensor: np.ndarray, names: tuple[str, ...], ic: np.ndarray, dat
         elif o == "alt":
             out.append(h)
         elif o == "Va":
-            out.append(val["K_Va"][:, None, None] * Va)
+            va_m = val["K_Va"][:, None, None] * Va
+            if data.airspeed_lag_s > 0.0:  # the stream's own filter (flight.airspeed_lag)
+                from companiond.diagnose.model import first_order_lag
+
+                j = data.outputs.index("Va")
+                start = np.where(data.valid[:, 0, j], data.y[:, 0, j], np.nan)  # (S,)
+                va_m = first_order_lag(va_m, dt, data.airspeed_lag_s,
+                                       np.broadcast_to(start, va_m.shape[:2]))
+            out.append(va_m)
         elif o == "alpha":
             out.append(val["K_alpha"][:, None, None] * alpha + val["d_alpha"][:, None, None])
         elif o == "beta":
@@ -799,7 +816,7 @@ def compatibility_check(segments: Sequence[Segment],
         raise CompatibilityError("data compatibility: windows with different sample periods "
                                  f"({', '.join(f'{d:g}' for d in sorted(dts))} s)")
     outputs, free, held = _choose(segments, cfg)
-    data = _pack(segments, outputs, cfg.vane_position_b)
+    data = _pack(segments, outputs, cfg.vane_position_b, cfg.airspeed_lag_s)
     sigma0 = np.array([_INITIAL_SIGMA[o] for o in outputs])
     ic0 = _initial_states(segments)
     notes: list[str] = []

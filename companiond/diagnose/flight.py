@@ -17,6 +17,11 @@ Theory of operation
    resolved and matters, move the gyros and accelerometers onto the attitude's time base;
    the notes say so. The logged attitude itself is never corrected: an EKF tilt error is,
    to the kinematics, an accelerometer bias (compatibility.py says which).
+7. Measure the airspeed stream's own filter from the data (:func:`airspeed_lag`: ArduPilot
+   filters the differential pressure, a first-order lag of about 0.28 s, while the EKF's
+   ground velocity is on time) and, when it is resolved and matters, record it in
+   ``FlightArrays.airspeed_lag_s``: the window simulation then passes its predicted airspeed
+   through the same lag (the recording is not changed); the notes say so.
 
 The result, :class:`Flight`, carries :class:`~companiond.diagnose.model.FlightArrays` plus the
 airborne mask, the autopilot's own wind estimate when present (evidence, not truth), the
@@ -37,8 +42,8 @@ from companiond.model.airframe import Airframe, servo_map_from_params, surfaces_
 from companiond.model.frames import body_rates_from_euler_rates, ned_from_geodetic, wrap_pi
 
 __all__ = [
-    "Flight", "ImuSkew", "RecordingUnusable", "flight_from_series", "imu_attitude_skew", "load_flight",
-    "noise_floor", "shift_signals",
+    "AirspeedLag", "Flight", "ImuSkew", "RecordingUnusable", "airspeed_lag", "flight_from_series",
+    "imu_attitude_skew", "load_flight", "noise_floor", "shift_signals",
 ]
 
 _GAP_S = 1.0  # [s] longer holes in the attitude stream split the flight (no interpolation)
@@ -430,6 +435,231 @@ def _skew_fit(tg, wg, a, b, w_att, search_s, period_a, period_g) -> ImuSkew:
                    effect_rad_s=effect, gyro_noise_rad_s=noise)
 
 
+# --- the airspeed stream's own filter ----------------------------------------------------------
+
+_LAG_MAX_S = 1.0  # [s] largest lag searched (ArduPilot's filter: about 0.28 s at 10 Hz)
+_LAG_STEP_S = 0.02  # [s] coarse grid of the search
+_LAG_MIN_RUN_S = 2.0  # [s] shorter airborne stretches are not used
+#: the lag must exceed this [s]: a held sample stream alone reads as half its period (the
+#: generator's 20 Hz airspeed, no filter: 0.017-0.041 s on five 24-s flights without a delay)
+_LAG_MIN_S = 0.03
+_LAG_SIGMAS = 4.0  # jackknife standard deviations (as the IMU skew)
+_LAG_BLOCKS = 10
+#: [s] of usable airborne airspeed needed: the jackknife's blocks must be longer than a gust
+#: (a residual's correlation time, ~1 s). On one 6.6-s UAV-ART doublet (el_2) it gave
+#: 0.20 +- 0.018 s where its neighbours give 0.01-0.16 +- 0.05-0.08 s, and applying it
+#: doubled the held-out residual of the airframe identified from that doublet
+_LAG_MIN_DATA_S = 20.0
+#: the lag must move the predicted airspeed by more than this many times the airspeed's
+#: white noise (RMS): the flight must have excited the airspeed enough for the lag to matter
+_LAG_MIN_EFFECT = 1.0
+#: ... and explain at least this share of the RMS mismatch between the airspeed and the
+#: kinematic airspeed (the IMU skew's 5 %). Measured: ArduPlane SITL 0.315 +- 0.005 s,
+#: 0.35 -> 0.055 m/s (84 %); ALFA July flights 0.33 +- 0.06 s (15 %) and 0.31 +- 0.05 s
+#: (7 %: gusts dominate the mismatch of a real flight)
+_LAG_MIN_GAIN = 0.05
+
+
+@dataclass(frozen=True, slots=True)
+class AirspeedLag:
+    """First-order lag of a recording's airspeed stream, measured from its own data.
+
+    ``tau_s``: the time constant that best maps the kinematic airspeed ``|v_ned - w|`` (steady
+    horizontal wind ``w``) onto the recorded airspeed, ``Va_m = k L_tau[|v_ned - w|] + b``;
+    ``sigma_s``: its jackknife standard deviation over contiguous blocks; ``rms_*``: the RMS
+    mismatch at no lag and at ``tau_s`` [m/s]; ``effect_m_s``: the RMS change of the fitted
+    airspeed by the lag; ``noise_m_s``: the airspeed's white noise; ``scale``, ``wind_ne``:
+    the nuisances at ``tau_s`` (an estimate, not a finding: the wind here is one steady wind).
+    """
+
+    tau_s: float
+    sigma_s: float
+    resolved: bool
+    samples: int
+    rms_zero_m_s: float
+    rms_lag_m_s: float
+    reason: str = ""
+    effect_m_s: float = float("nan")
+    noise_m_s: float = float("nan")
+    scale: float = float("nan")
+    wind_ne: tuple[float, float] = (float("nan"), float("nan"))
+
+
+def _runs_of(mask: np.ndarray) -> list[tuple[int, int]]:
+    """``[start, stop)`` index pairs of the true runs of a boolean array."""
+    d = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
+    return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist(), strict=True))
+
+
+def airspeed_lag(t_s: np.ndarray, Va_m: np.ndarray, v_ned: np.ndarray, select: np.ndarray | None = None,
+                 noise_m_s: float | None = None) -> AirspeedLag:
+    """Measure the first-order lag of an airspeed stream against the ground velocity.
+
+    The airspeed an airspeed sensor reports, ``k |v_ned - w|`` with a scale ``k`` and a steady
+    wind ``w`` (horizontal; the vertical one is small beside the airspeed), is delayed by the
+    firmware's filter: ArduPilot's AP_Airspeed filters the differential pressure,
+    ``filtered = 0.7 filtered + 0.3 new`` at the 10 Hz airspeed update, a first-order lag of
+    ``-0.1 / ln 0.7 = 0.28 s``. The ground velocity (the EKF's) is not. For each trial lag
+    ``tau`` on a grid over ``[0, 1]`` s, the kinematic airspeed, linearised in the wind about
+    a first fit, is passed through the lag (:func:`~companiond.diagnose.model.first_order_lag`,
+    restarted on every airborne stretch) and the scale, the wind, an offset and, per stretch,
+    the filter's unknown initial state (its transient ``exp(-(t - t_0) / tau)``) are fitted by
+    linear least squares; the lag is the ``tau`` of the least squared mismatch, refined with a
+    parabola, the wind linearisation repeated at it (samples beyond 6 robust standard
+    deviations of the first fit, a take-off or a gust front, are left out). Its standard
+    deviation is the jackknife over contiguous blocks (Efron & Tibshirani 1993, ch. 11), as
+    :func:`imu_attitude_skew`'s.
+
+    Parameters
+    ----------
+    t_s : ``(K,)`` uniform time grid [s].
+    Va_m : ``(K,)`` recorded airspeed [m/s] (NaN where absent).
+    v_ned : ``(K, 3)`` recorded ground velocity [m/s, NED].
+    select : ``(K,)`` bool, the samples that may be used (the airborne part).
+    noise_m_s : the airspeed's white noise [m/s]; default :func:`noise_floor` of ``Va_m``.
+
+    Returns
+    -------
+    AirspeedLag
+        ``resolved`` when the lag exceeds ``_LAG_SIGMAS`` jackknife sigmas and ``_LAG_MIN_S``,
+        is not on the edge of the search, moves the fitted airspeed by more than its white
+        noise (``_LAG_MIN_EFFECT``: the flight excited it) and removes ``_LAG_MIN_GAIN`` of
+        the RMS mismatch.
+
+    A transport delay of the airspeed stream (the catalog's ``sensor_delay`` also delays it)
+    is seen here as a lag of about the same size; it is then applied to the airspeed only, and
+    the model's ``sensor_delay`` (which shifts the attitude and IMU streams, not the
+    airspeed) is still measured on those streams.
+    """
+    from companiond.diagnose.model import first_order_lag
+
+    t = np.asarray(t_s, float)
+    Va = np.asarray(Va_m, float)
+    v = np.asarray(v_ned, float)
+    dt = float(np.median(np.diff(t))) if t.size > 1 else float("nan")
+
+    def fail(reason):
+        return AirspeedLag(0.0, float("nan"), False, 0, float("nan"), float("nan"), reason)
+
+    ok = np.isfinite(Va) & np.all(np.isfinite(v), axis=1) & (Va > 0.0)
+    if select is not None:
+        ok &= np.asarray(select, bool)
+    if not (math.isfinite(dt) and dt > 0):
+        return fail("no time grid")
+    runs = [(a, b) for a, b in _runs_of(ok) if (b - a) * dt >= _LAG_MIN_RUN_S]
+    n_used = sum(b - a for a, b in runs)
+    if not runs or n_used * dt < _LAG_MIN_DATA_S:
+        return fail(f"{n_used * dt:.1f} s of airborne airspeed and ground velocity in stretches of "
+                    f"{_LAG_MIN_RUN_S:g} s or more (need {_LAG_MIN_DATA_S:g} s)")
+    R = len(runs)
+    P = 4 + R  # lagged |v - w|, its two wind derivatives, an offset, one transient per stretch
+    # the samples compared, in time order, and their blocks
+    keep = np.concatenate([np.arange(a, b) for a, b in runs])
+    y = Va[keep]
+    blocks = np.minimum((np.arange(keep.size) * _LAG_BLOCKS) // keep.size, _LAG_BLOCKS - 1)
+    if noise_m_s is None:
+        noise_m_s = float(np.sqrt(np.mean([noise_floor(Va[a:b], dt) ** 2 for a, b in runs])))
+
+    def regressors(tau, w):
+        """``(M, P)``: lagged ``|v - w|``, its lagged wind derivatives, 1 and the stretches'
+        transients; and ``|v - w|``."""
+        X = np.zeros((keep.size, P))
+        raw = []
+        i = 0
+        for r, (a, b) in enumerate(runs):
+            d = v[a:b, :2] - w
+            s = np.sqrt(np.sum(d**2, axis=1) + v[a:b, 2] ** 2)
+            g = -d / s[:, None]  # d|v - w| / dw
+            X[i : i + b - a, 0:3] = first_order_lag(np.vstack([s, g[:, 0], g[:, 1]]), dt, tau).T
+            X[i : i + b - a, 4 + r] = np.exp(-np.arange(b - a) * dt / tau) if tau > 0 else \
+                (np.arange(b - a) == 0)
+            raw.append(s)
+            i += b - a
+        X[:, 3] = 1.0
+        return X, np.concatenate(raw)
+
+    def block_sums(taus, w):
+        """Per block ``X^T X`` (T, B, P, P), ``X^T y`` (T, B, P) at each trial lag."""
+        A = np.zeros((taus.size, _LAG_BLOCKS, P, P))
+        c = np.zeros((taus.size, _LAG_BLOCKS, P))
+        for i, tau in enumerate(taus):
+            X, _ = regressors(tau, w)
+            for j in range(_LAG_BLOCKS):
+                m = (blocks == j) & inlier
+                A[i, j] = X[m].T @ X[m]
+                c[i, j] = X[m].T @ y[m]
+        yy = np.bincount(blocks[inlier], weights=y[inlier] ** 2, minlength=_LAG_BLOCKS)
+        return A, c, yy
+
+    def sse(A, c, yy, mask):
+        """Least-squares residual sum of squares over the blocks in ``mask``, (T,)."""
+        As = A[:, mask].sum(axis=1)
+        cs = c[:, mask].sum(axis=1)
+        ridge = 1e-9 * np.maximum(np.einsum("tii->t", As), 1.0)[:, None, None] * np.eye(P)
+        beta = np.linalg.solve(As + ridge, cs[..., None])[..., 0]
+        return yy[mask].sum() - np.einsum("ti,ti->t", beta, cs), beta
+
+    def argmin_parabola(taus, cst):
+        k = int(np.argmin(cst))
+        if 0 < k < taus.size - 1:
+            den = cst[k - 1] - 2.0 * cst[k] + cst[k + 1]
+            if den > 0:
+                off = 0.5 * (cst[k - 1] - cst[k + 1]) / den
+                return float(taus[k] + np.clip(off, -1.0, 1.0) * (taus[1] - taus[0])), k
+        return float(taus[k]), k
+
+    everything = np.ones(_LAG_BLOCKS, bool)
+    inlier = np.ones(keep.size, bool)
+    # the wind to linearise about: a first fit at no lag, then at the lag found
+    w = np.array([0.0, 0.0])
+    for _ in range(3):  # Gauss-Newton on the wind at no lag
+        beta = sse(*block_sums(np.array([0.0]), w), everything)[1][0]
+        w = w + beta[1:3] / max(beta[0], 1e-6)
+    coarse = np.arange(0.0, _LAG_MAX_S + 0.5 * _LAG_STEP_S, _LAG_STEP_S)
+    for it in range(3):
+        cst, betas = sse(*block_sums(coarse, w), everything)
+        tau0, k0 = argmin_parabola(coarse, cst)
+        if it == 0:
+            # samples the kinematic airspeed cannot describe (a take-off, a gust front, a
+            # glitch) beyond 6 robust standard deviations are left out, and the scan repeated
+            e = y - regressors(coarse[k0], w)[0] @ betas[k0]
+            med = np.median(e)
+            mad = 1.4826 * np.median(np.abs(e - med))
+            inlier = np.abs(e - med) <= 6.0 * max(mad, 1e-3)
+        w = w + betas[k0][1:3] / max(betas[k0][0], 1e-6)
+    if k0 == coarse.size - 1:
+        return dataclasses.replace(fail(f"the best lag is on the edge of the search ({_LAG_MAX_S:g} s): "
+                                        "not a sensor filter"), samples=int(np.count_nonzero(inlier)))
+    fine = np.linspace(max(0.0, tau0 - 2 * _LAG_STEP_S), tau0 + 2 * _LAG_STEP_S, 41)
+    A, c, yy = block_sums(np.append(fine, 0.0), w)  # the last one: no lag, for the comparison
+    cst, betas = sse(A[:-1], c[:-1], yy, everything)
+    tau, k = argmin_parabola(fine, cst)
+    jack = np.array([argmin_parabola(fine, sse(A[:-1], c[:-1], yy, np.arange(_LAG_BLOCKS) != i)[0])[0]
+                     for i in range(_LAG_BLOCKS)])
+    sigma = float(np.sqrt((_LAG_BLOCKS - 1) / _LAG_BLOCKS * np.sum((jack - jack.mean()) ** 2)))
+    n_all = float(np.count_nonzero(inlier))
+    zero = float(np.sqrt(max(float(sse(A[-1:], c[-1:], yy, everything)[0][0]), 0.0) / n_all))
+    best = float(np.sqrt(max(float(cst[k]), 0.0) / n_all))
+    # what the lag does to the fitted airspeed
+    beta = betas[k]
+    X_lag, s_raw = regressors(tau, w)
+    effect = float(np.sqrt(np.mean((beta[0] * (X_lag[inlier, 0] - s_raw[inlier])) ** 2)))
+    out = AirspeedLag(tau, sigma, False, int(n_all), zero, best, "", effect, float(noise_m_s),
+                      float(beta[0]), (float(w[0]), float(w[1])))
+    if not tau > max(_LAG_MIN_S, _LAG_SIGMAS * sigma):
+        reason = (f"{tau:.3f} +- {sigma:.2g} s is within {_LAG_SIGMAS:g} sigma or "
+                  f"{_LAG_MIN_S:g} s of zero")
+    elif not effect > _LAG_MIN_EFFECT * noise_m_s:
+        reason = (f"{tau:.3f} +- {sigma:.2g} s would move the airspeed by {effect:.2g} m/s RMS, "
+                  f"within its noise ({noise_m_s:.2g} m/s): the flight did not excite it")
+    elif not best <= (1.0 - _LAG_MIN_GAIN) * zero:
+        reason = (f"{tau:.3f} +- {sigma:.2g} s moves the airspeed's mismatch with the kinematic "
+                  f"airspeed only from {zero:.3g} to {best:.3g} m/s RMS")
+    else:
+        return dataclasses.replace(out, resolved=True)
+    return dataclasses.replace(out, reason=reason)
+
+
 def load_flight(path: str | Path, airframe: Airframe, rate_hz: float | None = None) -> Flight:
     """Read a recording and prepare it for diagnosis.
 
@@ -577,6 +807,22 @@ def _skew_note(skew: ImuSkew) -> str:
             "shifted onto the attitude's time base")
 
 
+def _lag_note(lag: AirspeedLag) -> str:
+    """The note of a measured airspeed lag: applied, or refused when it looked like one (beyond
+    ``_LAG_MIN_S`` and 2 sigma) and why; nothing when there is no sign of a lag."""
+    if not lag.resolved:
+        if lag.tau_s > _LAG_MIN_S and lag.tau_s > 2.0 * lag.sigma_s:
+            return ("the airspeed stream's first-order lag (measured against the lagged kinematic "
+                    f"airspeed |v_ned - w|) is not applied: {lag.reason}")
+        return ""
+    return (f"the airspeed stream reports the airspeed through a first-order lag of "
+            f"{lag.tau_s:.3f} +- {lag.sigma_s:.2g} s (measured: the airspeed against the lagged "
+            f"kinematic airspeed |v_ned - w| over {lag.samples} samples, steady wind and scale "
+            f"{lag.scale:.3f} fitted alongside, mismatch {lag.rms_zero_m_s:.2g} -> "
+            f"{lag.rms_lag_m_s:.2g} m/s RMS; ArduPilot's AP_Airspeed filter is 0.28 s at 10 Hz): "
+            "the predicted airspeed is passed through the same lag")
+
+
 def flight_from_series(name, series, params, airframe: Airframe, rate_hz=None, servo_map=None) -> Flight:
     """:func:`load_flight` on series already read (``series``: name -> (time_s, values))."""
     notes: list[str] = []
@@ -694,6 +940,15 @@ def flight_from_series(name, series, params, airframe: Airframe, rate_hz=None, s
         gap_any |= moved
         airborne &= ~moved
         notes.append(_skew_note(skew))
+    # the airspeed stream's own filter, measured against the ground velocity (airborne part)
+    lag = None
+    if pitot_ok:
+        _, yv, _ = _stream_updates(series["Va"][0], np.asarray(series["Va"][1], float)[:, None])
+        lag = airspeed_lag(t_grid, Va, v_ned, airborne,
+                           noise_m_s=noise_floor(yv[:, 0], 1.0) if yv.shape[0] >= 10 else None)
+        note = _lag_note(lag)
+        if note:
+            notes.append(note)
     n_gap = int(np.count_nonzero(gap_any))
     if n_gap > grid_rate:
         notes.append(f"{n_gap / grid_rate:.1f} s of gaps in the streams, excluded")
@@ -707,7 +962,8 @@ def flight_from_series(name, series, params, airframe: Airframe, rate_hz=None, s
         notes.append(f"servo outputs at {servo_rate:.0f} Hz: commands interpolated between samples")
     arrays = FlightArrays(time_s=t_grid, delta_cmd=np.nan_to_num(delta), input_hold=servo_rate >= 25.0,
                           euler=np.column_stack([phi, theta, psi]),
-                          omega_b=np.nan_to_num(omega), v_ned=np.nan_to_num(v_ned), Va=Va, accel_b=accel)
+                          omega_b=np.nan_to_num(omega), v_ned=np.nan_to_num(v_ned), Va=Va, accel_b=accel,
+                          airspeed_lag_s=lag.tau_s if lag is not None and lag.resolved else 0.0)
     meas = arrays.measured()
     noise = {}
     for j, ch in enumerate(OUTPUT_CHANNELS):
@@ -722,4 +978,4 @@ def flight_from_series(name, series, params, airframe: Airframe, rate_hz=None, s
                   channels=tuple(channels), wind_autopilot=wind_ap, native_rate_hz=native,
                   notes=tuple(notes), pitot_ok=pitot_ok,
                   extra={"servo_map": servos, "t0_s": t0, "rates": {"attitude": att_rate},
-                         "servo_rate_hz": float(servo_rate), "imu_skew": skew})
+                         "servo_rate_hz": float(servo_rate), "imu_skew": skew, "airspeed_lag": lag})

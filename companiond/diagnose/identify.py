@@ -67,7 +67,7 @@ airframe's: a log's own SERVOn_* parameters would override the identified endpoi
 ground velocity disagree with one steady wind (a wind gradient in the climb-out, a gust) are
 left out of both steps: their alpha, beta and qbar are wrong by what the wind is off.
 
-**2. Output error on windows.** The equation-error estimates start a Gauss-Newton
+**2. Output error on windows.** The equation-error estimates (or the template) start a Gauss-Newton
 (``least_squares``) fit on the windowed simulations ``diagnose`` scores
 (model.simulate_windows: the model core's batch integrator, each candidate an aircraft with
 its own coefficients), each window started from the reconstructed state
@@ -77,6 +77,14 @@ or separate included (the simulated responses weigh the fast transients the regr
 cannot, and a term held at a wrong template value would bias the others), the drag polar (``C_D_p``,
 Oswald ``e``) and the propeller (a thrust scale on ``C_T0..C_T2`` and ``V_max``);
 nuisance: a horizontal steady wind and the airspeed sensor's scale (neither is written).
+The fit starts from the equation error's estimates, or from the template when that flies the
+windows better: errors in the regressors can leave the equation error further from the data
+than the prior (ArduPlane SITL with its exact template: the reconstructed angle of attack is
+5-8 mrad RMS off, from EKF3's attitude and velocity and the WIND estimate, on an airframe
+that makes 0.4 m/s^2 of normal acceleration per mrad; equation error gave C_L_alpha 0.4
+against 6.9, its windows cost 309x the noise against the template's 41x, and the output
+error started there stopped at C_L_alpha 5.2, C_m_q -40, C_L_q 17 on a flat valley; started
+from the template, 6.4, -30, not resolved).
 Mixed estimation (Klein & Morelli 5.6): the template is a prior of one value's size, its
 weight scaled to the residual's level. Output-error uncertainties are sandwich bounds with a
 Newey-West estimate of the score covariance within each window (the residuals are
@@ -1105,6 +1113,18 @@ def _output_error(flight: Flight, template: Airframe, airframe: Airframe, values
     # prior weight from the residual level at the start (structural misfit inflates the
     # data's apparent information; the prior must keep its say)
     r_start = _oe_residuals(problem, airframe, names, x0[None, :nc], x0[None, nc:])[0]
+    # the equation error's estimates start the fit unless the template flies the windows
+    # better: errors in the regressors (an angle of attack a few mrad off, slowly, from the
+    # wind and attitude estimates: ArduPlane SITL's exact template gave C_L_alpha 0.4 against
+    # 6.9) can leave them further from the data than the prior, and a Gauss-Newton fit of a
+    # few iterations does not climb back along the flat valleys of C_L_alpha, C_m_q, C_L_q
+    r_tpl = _oe_residuals(problem, airframe, names, x_t[None], x0[None, nc:])[0]
+    c_ee, c_tpl = float(np.mean(r_start**2)), float(np.mean(r_tpl**2))
+    info_start = "equation error"
+    if c_tpl < c_ee:
+        x0[:nc] = x_t
+        r_start = r_tpl
+        info_start = f"template (windows {c_tpl:.4g} x noise against the equation error's {c_ee:.4g})"
     s2 = max(float(np.mean(r_start**2)), 1.0)
     tau = _effective_tau(r_start)
     prior_w = 1.0 / (prior_sd * math.sqrt(s2 * tau))
@@ -1195,7 +1215,7 @@ def _output_error(flight: Flight, template: Airframe, airframe: Airframe, values
     nfev = max_nfev or OE_MAX_NFEV
     x_best, f0, Jm, shape, cost0, fidx = run(free, x0, nfev)
     cost1 = float(f0 @ f0)
-    info = {"output_error_cost_before": round(cost0 / f0.size, 2),
+    info = {"output_error_start": info_start, "output_error_cost_before": round(cost0 / f0.size, 2),
             "output_error_cost_after": round(cost1 / f0.size, 2), "windows": int(problem.starts.size)}
     if not cost1 < 0.98 * cost0:
         info["output_error"] = "not accepted (no improvement over equation error)"

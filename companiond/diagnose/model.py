@@ -38,7 +38,9 @@ the thrust scale, wind and pitot gain :func:`~companiond.model.effects.thrust_sc
 :func:`~companiond.model.effects.steady_wind_of` and
 :func:`~companiond.model.effects.airspeed_sensor_gain_of`. Only the static-stability
 increments (identification, not in the catalog) and the sensor delay (which shifts what is
-compared, not the motion) are applied here.
+compared, not the motion) are applied here; so is the recording's own airspeed filter
+(``FlightArrays.airspeed_lag_s``, measured by flight.airspeed_lag), which lags the predicted
+airspeed as the firmware lags the measured one.
 
 Pure functions of numpy arrays; no I/O.
 """
@@ -68,6 +70,7 @@ __all__ = [
     "PARAM_NAMES",
     "FlightArrays",
     "effects_of_params",
+    "first_order_lag",
     "nominal_params",
     "param_index",
     "simulate_windows",
@@ -122,6 +125,10 @@ class FlightArrays:
     v_ned : ``(K, 3)`` recorded ground velocity [m/s, NED].
     Va : ``(K,)`` recorded airspeed [m/s] (NaN where absent or unusable).
     accel_b : ``(K, 3)`` recorded specific force [m/s^2, body] (NaN where absent).
+    airspeed_lag_s : time constant of the first-order lag through which the recording's
+        airspeed stream reports the airspeed [s] (ArduPilot's AP_Airspeed filter, measured
+        by :func:`companiond.diagnose.flight.airspeed_lag`); 0: the stream is not filtered.
+        The window simulation passes its predicted airspeed through the same lag.
     """
 
     time_s: np.ndarray
@@ -135,6 +142,7 @@ class FlightArrays:
     #: ``(K, 9)`` reconstructed ``phi, theta, psi, p, q, r, vn, ve, vd`` to start the windows
     #: from (flight-path reconstruction: less noisy than the raw samples); None: the recording
     init_state: np.ndarray | None = None
+    airspeed_lag_s: float = 0.0
 
     @property
     def dt(self) -> float:
@@ -143,6 +151,41 @@ class FlightArrays:
     def measured(self) -> np.ndarray:
         """``(K, len(OUTPUT_CHANNELS))`` the recorded outputs in :data:`OUTPUT_CHANNELS` order."""
         return np.column_stack([self.euler, self.omega_b, self.Va, self.v_ned, self.accel_b])
+
+
+def first_order_lag(u: np.ndarray, dt: float, tau_s: float,
+                    y0: np.ndarray | float | None = None) -> np.ndarray:
+    """``u`` seen through the first-order lag ``tau_s dy/dt = u - y``, along the last axis.
+
+    Exact discretisation for an input linear between its samples (first-order hold):
+    ``y[k+1] = a y[k] + b0 u[k+1] + b1 u[k]`` with ``a = exp(-dt/tau)``,
+    ``b0 = 1 - tau/dt (1 - a)``, ``b1 = tau/dt (1 - a) - a`` (Franklin, Powell & Workman,
+    *Digital Control of Dynamic Systems*, 3rd ed., ch. 6, the triangle-hold equivalent).
+
+    Parameters
+    ----------
+    u : ``(..., K)`` input samples, ``dt`` apart [any unit].
+    dt : sample period [s].
+    tau_s : time constant [s]; 0 (or less) returns ``u`` unchanged.
+    y0 : the filter's output at the first sample, ``(...)`` [unit of u]; None (or NaN): ``u[..., 0]``
+        (settled on the first input).
+
+    Returns
+    -------
+    ``(..., K)`` the lagged signal [unit of u].
+    """
+    from scipy.signal import lfilter
+
+    u = np.asarray(u, float)
+    if tau_s <= 0.0 or u.shape[-1] == 0:
+        return u.copy()
+    a = math.exp(-dt / tau_s)
+    r = tau_s / dt * (1.0 - a)
+    b0, b1 = 1.0 - r, r - a
+    first = u[..., 0]
+    start = first if y0 is None else np.where(np.isfinite(y0), y0, first)
+    zi = np.asarray(start - b0 * first, float)[..., None]
+    return lfilter([b0, b1], [1.0, -a], u, axis=-1, zi=zi)[0]
 
 
 def _interp_columns(t_query: np.ndarray, t: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -269,7 +312,9 @@ def simulate_windows(
     Returns
     -------
     predicted : ``(C, W, n_steps + 1, len(OUTPUT_CHANNELS))`` model outputs as the sensors
-        would report them (airspeed scaled by ``pitot_gain``).
+        would report them (airspeed scaled by ``pitot_gain`` and, when the recording's
+        airspeed stream is filtered, ``flight.airspeed_lag_s > 0``, passed through the same
+        first-order lag started from the recorded airspeed at the window's start).
     measured : same shape, the recording as each candidate compares it (shifted by the
         candidate's ``sensor_delay``).
     """
@@ -407,6 +452,11 @@ def simulate_windows(
             break
         x = rk4(lambda s, d=d_eff, af=airframe_b, w=wind, ts=thrust: rates(s, d, af, w, ts), x, h)
     out[..., 2] = measured[:, :1, 2] + _wrap(out[..., 2] - measured[:, :1, 2])
+    if flight.airspeed_lag_s > 0.0:
+        # the airspeed stream's own filter (AP_Airspeed): the sensor reports the lagged
+        # airspeed; its state at the window start is the recorded (filtered) reading
+        iv = OUTPUT_CHANNELS.index("Va")
+        out[..., iv] = first_order_lag(out[..., iv], dt, flight.airspeed_lag_s, measured[:, 0, iv])
     shape = (C, W, n_steps + 1, len(OUTPUT_CHANNELS))
     return out.reshape(shape), measured.reshape(shape)
 

@@ -550,7 +550,11 @@ def sensor_check(flight: Flight, catalog_findings=(), progress=None):
     diagnosed. An ``airspeed_sensor_scale`` the catalog search already weighed is not
     reported twice: the catalog's finding, fitted on the dynamics, stands.
     """
-    from companiond.diagnose.compatibility import CompatibilityResult, compatibility_findings
+    from companiond.diagnose.compatibility import (
+        CompatibilityConfig,
+        CompatibilityResult,
+        compatibility_findings,
+    )
 
     signals = flight.extra.get("signals")
     if signals is None:  # a flight built from arrays (tests, the generator): nothing to check
@@ -562,7 +566,10 @@ def sensor_check(flight: Flight, catalog_findings=(), progress=None):
     if t_range is not None:  # the document's time base starts at the first message
         t0 = float(flight.extra.get("t0_s", 0.0))
         span = (t_range[0] + t0, t_range[1] + t0)
-    result = compatibility_findings(signals, span_s=span, max_windows=SENSOR_CHECK_WINDOWS)
+    # the airspeed stream's own filter, when the flight measured one, is the check's too
+    config = CompatibilityConfig(airspeed_lag_s=flight.arrays.airspeed_lag_s)
+    result = compatibility_findings(signals, config=config, span_s=span,
+                                    max_windows=SENSOR_CHECK_WINDOWS)
     weighed = {f["effect"] for f in catalog_findings}
     if "airspeed_sensor_scale" in weighed:
         result = dataclasses.replace(result, findings=[
