@@ -270,6 +270,8 @@ class Candidate:
     #: parameters held at their nominal value for want of evidence of their own:
     #: json name -> {"fitted": value the free fit gave, "sigma": its 1-sigma, "reason": why held}
     held: dict = field(default_factory=dict)
+    #: parameters the fit left on a plausibility bound while the cost still falls beyond it
+    past_bound: tuple[str, ...] = ()
 
     @property
     def columns(self) -> list[str]:
@@ -294,7 +296,7 @@ class Candidate:
                     bad.append(f"{e.key}.{p.json_name}={v:.4g} outside [{p.plausible_lo:.4g}, "
                                f"{p.plausible_hi:.4g}]")
                 i += 1
-        return bad
+        return bad + list(self.past_bound)
 
     def below_resolution(self, sample_interval_s: float) -> list[str]:
         """Time parameters (lags, delays) shorter than half the recording's sample interval.
@@ -491,8 +493,23 @@ def _fit_candidate(problem: Problem, base: np.ndarray, entries: tuple[CatalogEnt
                                  method="trf", xtol=1e-4, ftol=1e-5)
     f0, J = both(res.x)
     cost = float(f0 @ f0)
+    # A value left on a plausibility bound (a screening grid end, or a fit that could not
+    # move) is no estimate when the cost still falls beyond the bound: the estimator was
+    # pushed past it, which must be seen and refused, not clipped into an innocent value.
+    past = []
+    for i, p in enumerate(params):
+        for bound, out in ((p.plausible_lo, -1.0), (p.plausible_hi, 1.0)):
+            room = (bound - lo[i]) if out < 0 else (hi[i] - bound)
+            if room <= 0 or abs(res.x[i] - bound) > p.step:
+                continue
+            x_out = res.x.copy()
+            x_out[i] = bound + out * min(p.step, room)
+            r_out = resid(np.array([theta_of(x_out)]), starts)[0].ravel()
+            if float(r_out @ r_out) < cost:
+                past.append(f"{'.'.join(e.key for e in entries)}.{p.json_name}={res.x[i]:.4g} sits on its "
+                            f"plausibility bound {bound:.4g} and the fit improves beyond it")
     return Candidate(entries=entries, values=res.x.copy(), onset_s=onset_s, cost=cost,
-                     sigma=_cramer_rao(J, f0, problem, starts))
+                     sigma=_cramer_rao(J, f0, problem, starts), past_bound=tuple(past))
 
 
 class _Lockstep:

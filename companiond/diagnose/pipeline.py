@@ -252,26 +252,37 @@ def _check_evidence(dec: Decision, flight: Flight) -> bool:
 
 
 def _regime_consistency(problem: Problem, dec: Decision, base: np.ndarray) -> None:
-    """Under structural mismatch: a real effect has one value in every regime."""
+    """Under structural mismatch: a real effect has one plausible value in every regime.
+
+    Refitted on each half of the windows split by mean airspeed, by throttle and by bank (the
+    regimes the structural finding reports), the halves must agree and each must lie within
+    the effect's plausibility bounds.
+    """
     cand = dec.candidate
     a = problem.flight.arrays
     speed = a.Va if problem.flight.pitot_ok else np.linalg.norm(a.v_ned, axis=1)
-    v_w = np.array([np.nanmean(speed[s : s + problem.n_steps]) for s in problem.starts])
-    lo = problem.starts[v_w <= np.median(v_w)]
-    hi = problem.starts[v_w > np.median(v_w)]
-    if lo.size < 3 or hi.size < 3:
-        return
-    fits = [_fit_candidate(problem, base, cand.entries, cand.values, cand.onset_s, starts=s, max_nfev=6)
-            for s in (lo, hi)]
-    for i, p in enumerate(cand.entries[0].params):
-        v1, v2 = fits[0].values[i], fits[1].values[i]
-        s = float(np.hypot(fits[0].sigma[i], fits[1].sigma[i]))
-        if abs(v1 - v2) > max(3 * s, 0.3 * abs(cand.values[i] - p.nominal) + p.floor):
-            dec.significant = False
-            dec.reasons.append(
-                f"{p.json_name} is {v1:.3g} at low and {v2:.3g} at high airspeed: it soaks up a "
-                "structural error instead of describing one physical effect")
-            return
+    splits = (("airspeed", speed), ("throttle", a.delta_cmd[:, 3]), ("bank", np.abs(a.euler[:, 0])))
+    for name, x in splits:
+        x_w = np.array([np.nanmean(x[s : s + problem.n_steps]) for s in problem.starts])
+        if np.nanstd(x_w) < 1e-6:
+            continue
+        lo = problem.starts[x_w <= np.median(x_w)]
+        hi = problem.starts[x_w > np.median(x_w)]
+        if lo.size < 3 or hi.size < 3:
+            continue
+        fits = [_fit_candidate(problem, base, cand.entries, cand.values, cand.onset_s, starts=s,
+                               max_nfev=6) for s in (lo, hi)]
+        for i, p in enumerate(cand.entries[0].params):
+            v1, v2 = fits[0].values[i], fits[1].values[i]
+            s = float(np.hypot(fits[0].sigma[i], fits[1].sigma[i]))
+            outside = [v for v in (v1, v2) if not p.plausible_lo <= v <= p.plausible_hi]
+            if abs(v1 - v2) > max(3 * s, 0.3 * abs(cand.values[i] - p.nominal) + p.floor) or outside:
+                dec.significant = False
+                dec.reasons.append(
+                    f"{p.json_name} is {v1:.3g} at low and {v2:.3g} at high {name}"
+                    + (f" (outside [{p.plausible_lo:.3g}, {p.plausible_hi:.3g}])" if outside else "")
+                    + ": it soaks up a structural error instead of describing one physical effect")
+                return
 
 
 def _structural_finding(problem: Problem, params: np.ndarray, score: float, fit: dict) -> dict | None:
@@ -445,6 +456,45 @@ def _reference_check(decisions: list[Decision], reference: str | Path | Flight, 
     return notes
 
 
+def _redecide_after_refusals(problem: Problem, accepted: list[Decision], nominal: np.ndarray,
+                             noise_cost: float, flight: Flight, structural: bool) -> None:
+    """The stepwise search fitted every effect on top of the ones accepted before it; when a
+    later check refused one of those, the effects after it are refitted on the claims that
+    remain and weighed again by the same decision rule (else a value that only made sense
+    beside the refused effect would be claimed). Mutates the decisions."""
+    from companiond.diagnose.explain import _cross_validates, _decide, _effective_tau
+
+    base = nominal.copy()
+    refused: list[str] = []
+    for dec in accepted:
+        if not dec.significant:
+            refused.append(dec.candidate.entries[0].key)
+            continue
+        if refused:
+            cand = dec.candidate
+            r_base = problem.residuals(base[None])[0]
+            n_eff = r_base.size / max(_effective_tau(r_base), 1.0)
+            refit = _fit_candidate(problem, base, cand.entries, cand.values, cand.onset_s)
+            refit.held = cand.held
+            dec2 = _decide(problem, refit, float(np.sum(r_base**2)), noise_cost, n_eff)
+            if dec2.significant:
+                _cross_validates(problem, base, refit, dec2)
+            if dec2.significant:
+                confirmed = _check_evidence(dec2, flight)
+                if structural and not confirmed:
+                    _regime_consistency(problem, dec2, base)
+            why = f"refitted without {', '.join(refused)} (refused)"
+            dec.candidate, dec.cost_before, dec.p_value, dec.delta_bic = (
+                refit, dec2.cost_before, dec2.p_value, dec2.delta_bic)
+            dec.significant = dec2.significant
+            dec.reasons = [f"{why}: {r}" for r in dec2.reasons] if not dec2.significant else [
+                why, *dec2.reasons]
+            if not dec.significant:
+                refused.append(cand.entries[0].key)
+                continue
+        base = dec.candidate.apply(base)
+
+
 def diagnose_flight(flight: Flight, airframe: Airframe, airframe_name: str, progress=None,
                     max_effects: int = 2, max_windows: int | None = 60,
                     reference: str | Path | Flight | None = None) -> Diagnosis:
@@ -468,6 +518,7 @@ def diagnose_flight(flight: Flight, airframe: Airframe, airframe_name: str, prog
             _regime_consistency(problem, dec, theta)
     reference_notes = ([] if reference is None else
                        _reference_check(accepted, reference, airframe, progress))
+    _redecide_after_refusals(problem, accepted, nominal, ex.n_samples, flight, structural_pre)
     theta = nominal.copy()
 
     def cost(th):
