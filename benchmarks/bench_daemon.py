@@ -441,7 +441,7 @@ class Profiler:
 
 async def _measure(rate_hz: float, seconds: float, data_dir: Path, profile: bool = False,
                    keep_gcs: bool = False, sim_niceness: int = 0, fifo: int = 0,
-                   isolate_cpu: int | None = None) -> dict[str, float]:
+                   isolate_cpu: int | None = None, prewarm_s: float = 0.0) -> dict[str, float]:
     import os
 
     import numpy as np
@@ -492,6 +492,18 @@ async def _measure(rate_hz: float, seconds: float, data_dir: Path, profile: bool
             return out
 
         daemon.cycle = timed_cycle
+        attitude_seen = asyncio.Event()
+        last_attitude_rx = [math.nan]
+        if prewarm_s > 0:
+            plain_on_sample = daemon.on_sample
+
+            def noting_on_sample(sample):
+                if type(sample).__name__ == "Attitude":
+                    last_attitude_rx[0] = sample.received_s
+                    attitude_seen.set()
+                plain_on_sample(sample)
+
+            daemon.on_sample = noting_on_sample
         sim = mp.get_context("spawn").Process(
             target=_sim_process, args=(port_daemon, port_gcs, loop_rate, seconds + 60.0,
                                        sim_niceness, _isolate_loop_thread(isolate_cpu)),
@@ -501,6 +513,9 @@ async def _measure(rate_hz: float, seconds: float, data_dir: Path, profile: bool
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(fifo))
         async with asyncio.TaskGroup() as tg:
             run = tg.create_task(daemon.run(), name="daemon")
+            warm = tg.create_task(_prewarm(daemon, rate_hz, prewarm_s, attitude_seen,
+                                           last_attitude_rx), name="prewarm") \
+                if prewarm_s > 0 else None
             try:
                 await gcs.wait_vehicle(30.0)
                 for _ in range(10):
@@ -535,6 +550,8 @@ async def _measure(rate_hz: float, seconds: float, data_dir: Path, profile: bool
                 events = [f"{e.kind} {e.old} -> {e.new}: {e.reason}" for e in daemon.events[-3:]]
             finally:
                 daemon.stop("benchmark over")
+                if warm is not None:
+                    warm.cancel()
             await run
         if fifo:
             os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
@@ -556,6 +573,38 @@ async def _measure(rate_hz: float, seconds: float, data_dir: Path, profile: bool
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
             "engaged_at_end": engaged == "engaged", "cycles": len(lat), "events": events,
             "latencies_s": lat}
+
+
+PREWARMS_RUN: list[float] = []  # loop times at which a prewarm ended
+
+
+async def _prewarm(daemon, rate_hz: float, lead_s: float, attitude_seen: asyncio.Event,
+                   last_rx: list[float]) -> None:
+    """An experiment: ``lead_s`` before each expected ATTITUDE, run the cycle's pure part once
+    on the current estimate and throw the result away, so that the sample finds the caches
+    (and the vCPU) warm. Never runs while a cycle is pending."""
+    from companiond.onboard import cycle_estimate, guidance_step
+    from companiond.safety import apply_envelope
+
+    loop = asyncio.get_running_loop()
+    period = 1.0 / rate_hz
+    while True:
+        await attitude_seen.wait()
+        attitude_seen.clear()  # from here on, set means the next sample has come
+        wake = last_rx[0] + period - lead_s
+        if wake > loop.time():
+            await asyncio.sleep(wake - loop.time())
+        if attitude_seen.is_set() or daemon.cycle_pending or daemon.plan is None:
+            continue  # the sample came first: nothing to warm
+        est = cycle_estimate(daemon.estimator)
+        nav = daemon._nav(est)
+        if nav is None:
+            continue
+        with contextlib.suppress(ValueError, ArithmeticError):
+            _, out = guidance_step(daemon.stack, nav, daemon.plan, daemon.guidance_gains,
+                                   daemon.control_gains, period)
+            apply_envelope(out.setpoint, daemon.last_setpoint, daemon.config.limits, period)
+        PREWARMS_RUN.append(loop.time())
 
 
 def _percentiles_ms(latencies_s) -> tuple[float, float, float]:
@@ -757,6 +806,9 @@ def main() -> None:
                              "else (the simulator, zenoh's and the collector's threads) to the "
                              "others, as a board's CPUAffinity= and isolcpus would; the "
                              "yardstick likewise")
+    parser.add_argument("--prewarm-ms", type=float, default=0.0, metavar="MS",
+                        help="experiment: this long before each expected ATTITUDE, run the "
+                             "cycle's pure part once and discard it (warms the caches)")
     parser.add_argument("--baseline-seconds", type=float, default=None, metavar="S",
                         help="after each rate, the machine's yardstick for S seconds (default: "
                              "as --seconds; 0: skip): the same link and simulator, a fixed "
@@ -802,6 +854,7 @@ def main() -> None:
               f"{args.seconds:g} s engaged per rate; daemon at niceness "
               f"{os.getpriority(os.PRIO_PROCESS, 0)}{f', SCHED_FIFO {args.fifo}' if args.fifo else ''}"
               f"{f', loop thread alone on CPU {args.isolate_cpu}' if args.isolate_cpu is not None else ''}"
+              f"{f', prewarm {args.prewarm_ms:g} ms ahead' if args.prewarm_ms else ''}"
               f"{', scipy.stats stubbed' if args.stub_scipy_stats else ''})")
         print("  rate   setpoints   p50 [ms]   p99 [ms]   max [ms]   CPU [% of a core]   "
               "VmRSS [MB] (peak) = RssAnon + RssFile")
@@ -810,7 +863,7 @@ def main() -> None:
             for rep in range(args.repeats):
                 r = asyncio.run(_measure(rate, args.seconds, tmp / f"r{rate:g}-{rep}", args.profile,
                                          args.keep_gcs, sim_niceness, args.fifo,
-                                         args.isolate_cpu))
+                                         args.isolate_cpu, args.prewarm_ms * 1e-3))
                 pooled_daemon.append(r["latencies_s"])
                 print(f"  {rate:4.0f}   {r['setpoint_hz']:6.1f} Hz   {r['p50_ms']:7.3f}    "
                       f"{r['p99_ms']:7.3f}    {r['max_ms']:7.2f}        {100 * r['cpu_share']:5.1f}"
@@ -825,11 +878,15 @@ def main() -> None:
                       f"p99 {r['hist_p99_ms']:.3f} ms")
                 print(f"         machine while measuring: load average {r['load']:.1f} on "
                       f"{os.cpu_count()} cores, CPU steal {100 * r['steal']:.1f} %")
+                if args.prewarm_ms:
+                    print(f"         prewarms run: {len(PREWARMS_RUN)} (none when the sample "
+                          f"came first)")
+                    PREWARMS_RUN.clear()
                 if args.baseline_seconds > 0:
                     work_s = r["cycle_cpu_p50_ms"] * 1e-3
                     b = asyncio.run(_baseline(rate, args.baseline_seconds, tmp / f"b{rate:g}-{rep}",
                                               work_s, sim_niceness, args.fifo,
-                                              args.isolate_cpu))
+                                              args.isolate_cpu, args.prewarm_ms * 1e-3))
                     pooled_yard.append(b["latencies_s"])
                     print(f"         then the machine's yardstick (same sim, same link, a fixed "
                           f"{1e3 * work_s:.2f} ms computation per ATTITUDE): p50 {b['p50_ms']:.3f} "
