@@ -104,83 +104,29 @@ SLUG_KG = 14.5939  # [kg/slug]
 def fly(path: Path, duration_s: float = DURATION_S, seed: int = 11) -> dict:
     """Fly the J3Cub in GUIDED with doublets, write ``path`` (a tlog), return the plant's truth
     (mean and spread of JSBSim's wind during the flight, airspeed range, crash state)."""
-    from pymavlink import mavutil
-
     from companiond.model.airframe import load_airframe
-    from companiond.model.frames import quaternion_from_euler
-    from hal.samples import PlaneMode
     from sim_bridge import jsbsim_plant
-    from sim_bridge.bridge import AutopilotConfig, SimBridge
+    from sim_bridge.doublets import DoubletAmplitudes, fly_doublets
 
-    mav = mavutil.mavlink
     airframe = load_airframe("aerosonde")  # the servo map and throws the PWM is read with
     cruise = jsbsim_plant.CRUISE_SPEED_M_S[AIRCRAFT]
     plant = jsbsim_plant.JsbsimPlant(airframe, ORIGIN, aircraft=AIRCRAFT, altitude_m=300.0,
                                      airspeed_m_s=cruise, wind_ned=WIND_NED, dt=0.01)
     # a 100 Hz main loop so that 50 Hz streams pass ArduPlane's 0.8 x loop-rate cap
     params = {**jsbsim_plant.AUTOPILOT_PARAMS[AIRCRAFT], "SCHED_LOOP_RATE": 100.0}
-    gcs = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255, source_component=190)
-    bridge = SimBridge(plant=plant, origin=ORIGIN, airframe=airframe, tlog_path=path,
-                       autopilot=AutopilotConfig(mode=PlaneMode.GUIDED, armed=True, params=params),
-                       boot_epoch_s=1.7e9)
     wind_samples: list[tuple[float, float, float]] = []
     va_samples: list[float] = []
     fdm = plant._fdm  # the plant's own JSBSim (truth only; the tool never sees it)
-    try:
-        bridge.add_udp(("127.0.0.1", gcs.port.getsockname()[1]))
-        bridge.step()
-        if gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=2) is None:
-            raise RuntimeError("no HEARTBEAT from the bridge")
-        gcs.port.setblocking(False)
-        for msgid in (mav.MAVLINK_MSG_ID_ATTITUDE, mav.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW,
-                      mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mav.MAVLINK_MSG_ID_VFR_HUD,
-                      mav.MAVLINK_MSG_ID_SCALED_IMU, mav.MAVLINK_MSG_ID_RAW_IMU):
-            gcs.mav.command_long_send(1, 1, 511, 0, msgid, 20000, 0, 0, 0, 0, 0)  # 50 Hz
 
-        def run(seconds: float) -> None:
-            for _ in range(round(seconds / bridge.loop_dt)):
-                bridge.step()
-                if bridge.ticks % 100 == 0:
-                    wind_samples.append(tuple(fdm[f"atmosphere/total-wind-{a}-fps"] * jsbsim_plant.FT
-                                              for a in ("north", "east", "down")))
-                    va_samples.append(bridge.truth.Va)
-                while True:  # the tlog has every packet; the GCS side only drains its socket
-                    try:
-                        gcs.port.recv(65535)
-                    except BlockingIOError:
-                        break
+    def truth(bridge) -> None:
+        if bridge.ticks % 100 == 0:
+            wind_samples.append(tuple(fdm[f"atmosphere/total-wind-{a}-fps"] * jsbsim_plant.FT
+                                      for a in ("north", "east", "down")))
+            va_samples.append(bridge.truth.Va)
 
-        def target(type_mask: int, roll: float, pitch: float, yaw: float) -> None:
-            q = [float(v) for v in quaternion_from_euler(roll, pitch, yaw)]
-            gcs.mav.set_attitude_target_send(int(bridge.time_s * 1000), 1, 1, type_mask, q,
-                                             0.0, 0.0, 0.0, 0.0)
-
-        rng = np.random.default_rng(seed)
-        run(6.0)
-        k = 0
-        while bridge.time_s < duration_s - 9.0:
-            kind = ("pitch", "roll", "yaw")[k % 3]
-            k += 1
-            pitch0 = bridge.fc.last_outputs.nav_pitch
-            amp = rng.uniform(0.7, 1.0)
-            half = 2.0 if kind == "roll" else 1.0
-            for sign in (1.0, -1.0):
-                for _ in range(round(half / 0.1)):  # a 10 Hz stream of setpoints
-                    if kind == "pitch":  # 0xC4: roll and pitch from q, no yaw, no thrust
-                        target(0xC4, 0.0, pitch0 + sign * amp * PITCH_AMP, 0.0)
-                    elif kind == "roll":
-                        target(0xC4, sign * amp * ROLL_AMP, pitch0, 0.0)
-                    else:  # 0xC3: only the quaternion's yaw = a rudder command
-                        target(0xC3, 0.0, 0.0, sign * amp * YAW_AMP)
-                    run(0.1)
-            target(0xC0, 0.0, pitch0, 0.0)  # level, then the forced values time out
-            run(rng.uniform(5.0, 7.0))
-        run(duration_s - bridge.time_s)
-        crashed = bool(bridge.truth.crashed)
-        mass_kg = fdm["inertia/mass-slugs"] * SLUG_KG
-    finally:
-        bridge.close()
-        gcs.close()
+    crashed = fly_doublets(path, plant, ORIGIN, airframe, params, duration_s, seed,
+                           DoubletAmplitudes(PITCH_AMP, ROLL_AMP, YAW_AMP), observer=truth)
+    mass_kg = fdm["inertia/mass-slugs"] * SLUG_KG
     w = np.array(wind_samples)
     return {"wind_ned": w.mean(axis=0), "wind_spread": np.ptp(w, axis=0), "crashed": crashed,
             "Va_range": (min(va_samples), max(va_samples)), "mass_kg": mass_kg}
