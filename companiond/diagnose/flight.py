@@ -262,6 +262,18 @@ def _stream_updates(t_s, y) -> tuple[np.ndarray, np.ndarray, float]:
     return t[keep], y[keep], held
 
 
+def _argmin_parabola(grid: np.ndarray, cost: np.ndarray) -> tuple[float, int]:
+    """The minimum of ``cost`` over a uniform ``grid``, refined by the parabola through it and
+    its neighbours (at most one grid step away); the grid index of the sampled minimum."""
+    k = int(np.argmin(cost))
+    if 0 < k < grid.size - 1:
+        den = cost[k - 1] - 2.0 * cost[k] + cost[k + 1]
+        if den > 0:
+            off = 0.5 * (cost[k - 1] - cost[k + 1]) / den
+            return float(grid[k] + np.clip(off, -1.0, 1.0) * (grid[1] - grid[0])), k
+    return float(grid[k]), k
+
+
 def imu_attitude_skew(t_att_s: np.ndarray, euler: np.ndarray, t_imu_s: np.ndarray,
                       omega_m_b: np.ndarray, search_s: float | None = None,
                       select: tuple[np.ndarray, np.ndarray] | None = None) -> ImuSkew:
@@ -380,21 +392,12 @@ def _skew_fit(tg, wg, a, b, w_att, search_s, period_a, period_g) -> ImuSkew:
         n = n_b[mask].sum()
         return (S2 - S1**2 / n).sum(axis=1), n
 
-    def argmin_parabola(taus, c):
-        k = int(np.argmin(c))
-        if 0 < k < taus.size - 1:
-            den = c[k - 1] - 2.0 * c[k] + c[k + 1]
-            if den > 0:
-                off = 0.5 * (c[k - 1] - c[k + 1]) / den
-                return float(taus[k] + np.clip(off, -1.0, 1.0) * (taus[1] - taus[0])), k
-        return float(taus[k]), k
-
     step = min(period_a, period_g) / 4.0
     coarse = np.arange(-search_s, search_s + 0.5 * step, step)
     s1, s2 = stats(coarse)
     everything = np.ones(_SKEW_BLOCKS, bool)
     c, n_all = cost(s1, s2, everything)
-    tau0, k0 = argmin_parabola(coarse, c)
+    tau0, k0 = _argmin_parabola(coarse, c)
     if k0 in (0, coarse.size - 1):
         zero = float(np.sqrt(cost(*stats(np.array([0.0])), everything)[0][0] / (3 * n_all)))
         return ImuSkew(tau0, float("nan"), False, idx.size, zero, float(np.sqrt(c[k0] / (3 * n_all))),
@@ -403,12 +406,12 @@ def _skew_fit(tg, wg, a, b, w_att, search_s, period_a, period_g) -> ImuSkew:
     fine = np.append(fine, 0.0)
     s1, s2 = stats(fine)
     c, _ = cost(s1[:-1], s2[:-1], everything)
-    tau, k = argmin_parabola(fine[:-1], c)
+    tau, k = _argmin_parabola(fine[:-1], c)
     jack = []
     for i in range(_SKEW_BLOCKS):
         mask = everything.copy()
         mask[i] = False
-        jack.append(argmin_parabola(fine[:-1], cost(s1[:-1], s2[:-1], mask)[0])[0])
+        jack.append(_argmin_parabola(fine[:-1], cost(s1[:-1], s2[:-1], mask)[0])[0])
     jack = np.array(jack)
     sigma = float(np.sqrt((_SKEW_BLOCKS - 1) / _SKEW_BLOCKS * np.sum((jack - jack.mean()) ** 2)))
     zero = float(np.sqrt(cost(s1[-1:], s2[-1:], everything)[0][0] / (3 * n_all)))
@@ -599,15 +602,6 @@ def airspeed_lag(t_s: np.ndarray, Va_m: np.ndarray, v_ned: np.ndarray, select: n
         beta = np.linalg.solve(As + ridge, cs[..., None])[..., 0]
         return yy[mask].sum() - np.einsum("ti,ti->t", beta, cs), beta
 
-    def argmin_parabola(taus, cst):
-        k = int(np.argmin(cst))
-        if 0 < k < taus.size - 1:
-            den = cst[k - 1] - 2.0 * cst[k] + cst[k + 1]
-            if den > 0:
-                off = 0.5 * (cst[k - 1] - cst[k + 1]) / den
-                return float(taus[k] + np.clip(off, -1.0, 1.0) * (taus[1] - taus[0])), k
-        return float(taus[k]), k
-
     everything = np.ones(_LAG_BLOCKS, bool)
     inlier = np.ones(keep.size, bool)
     # the wind to linearise about: a first fit at no lag, then at the lag found
@@ -618,7 +612,7 @@ def airspeed_lag(t_s: np.ndarray, Va_m: np.ndarray, v_ned: np.ndarray, select: n
     coarse = np.arange(0.0, _LAG_MAX_S + 0.5 * _LAG_STEP_S, _LAG_STEP_S)
     for it in range(3):
         cst, betas = sse(*block_sums(coarse, w), everything)
-        tau0, k0 = argmin_parabola(coarse, cst)
+        tau0, k0 = _argmin_parabola(coarse, cst)
         if it == 0:
             # samples the kinematic airspeed cannot describe (a take-off, a gust front, a
             # glitch) beyond 6 robust standard deviations are left out, and the scan repeated
@@ -633,8 +627,8 @@ def airspeed_lag(t_s: np.ndarray, Va_m: np.ndarray, v_ned: np.ndarray, select: n
     fine = np.linspace(max(0.0, tau0 - 2 * _LAG_STEP_S), tau0 + 2 * _LAG_STEP_S, 41)
     A, c, yy = block_sums(np.append(fine, 0.0), w)  # the last one: no lag, for the comparison
     cst, betas = sse(A[:-1], c[:-1], yy, everything)
-    tau, k = argmin_parabola(fine, cst)
-    jack = np.array([argmin_parabola(fine, sse(A[:-1], c[:-1], yy, np.arange(_LAG_BLOCKS) != i)[0])[0]
+    tau, k = _argmin_parabola(fine, cst)
+    jack = np.array([_argmin_parabola(fine, sse(A[:-1], c[:-1], yy, np.arange(_LAG_BLOCKS) != i)[0])[0]
                      for i in range(_LAG_BLOCKS)])
     sigma = float(np.sqrt((_LAG_BLOCKS - 1) / _LAG_BLOCKS * np.sum((jack - jack.mean()) ** 2)))
     n_all = float(np.count_nonzero(inlier))
