@@ -886,7 +886,7 @@ def main() -> None:
                     work_s = r["cycle_cpu_p50_ms"] * 1e-3
                     b = asyncio.run(_baseline(rate, args.baseline_seconds, tmp / f"b{rate:g}-{rep}",
                                               work_s, sim_niceness, args.fifo,
-                                              args.isolate_cpu, args.prewarm_ms * 1e-3))
+                                              args.isolate_cpu))
                     pooled_yard.append(b["latencies_s"])
                     print(f"         then the machine's yardstick (same sim, same link, a fixed "
                           f"{1e3 * work_s:.2f} ms computation per ATTITUDE): p50 {b['p50_ms']:.3f} "
