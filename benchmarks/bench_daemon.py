@@ -494,6 +494,7 @@ async def _measure(rate_hz: float, seconds: float, data_dir: Path, profile: bool
         daemon.cycle = timed_cycle
         attitude_seen = asyncio.Event()
         last_attitude_rx = [math.nan]
+        prewarms = [0]  # how many ran (the task is cancelled, so it counts here)
         if prewarm_s > 0:
             plain_on_sample = daemon.on_sample
 
@@ -514,7 +515,7 @@ async def _measure(rate_hz: float, seconds: float, data_dir: Path, profile: bool
         async with asyncio.TaskGroup() as tg:
             run = tg.create_task(daemon.run(), name="daemon")
             warm = tg.create_task(_prewarm(daemon, rate_hz, prewarm_s, attitude_seen,
-                                           last_attitude_rx), name="prewarm") \
+                                           last_attitude_rx, prewarms), name="prewarm") \
                 if prewarm_s > 0 else None
             try:
                 await gcs.wait_vehicle(30.0)
@@ -572,14 +573,11 @@ async def _measure(rate_hz: float, seconds: float, data_dir: Path, profile: bool
             "cpu_share": cpu / wall, **_memory_mb(), "steal": steal, "load": load,
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
             "engaged_at_end": engaged == "engaged", "cycles": len(lat), "events": events,
-            "latencies_s": lat}
-
-
-PREWARMS_RUN: list[float] = []  # loop times at which a prewarm ended
+            "latencies_s": lat, "prewarms": prewarms[0]}
 
 
 async def _prewarm(daemon, rate_hz: float, lead_s: float, attitude_seen: asyncio.Event,
-                   last_rx: list[float]) -> None:
+                   last_rx: list[float], count: list[int]) -> None:
     """An experiment: ``lead_s`` before each expected ATTITUDE, run the cycle's pure part once
     on the current estimate and throw the result away, so that the sample finds the caches
     (and the vCPU) warm. Never runs while a cycle is pending."""
@@ -604,7 +602,7 @@ async def _prewarm(daemon, rate_hz: float, lead_s: float, attitude_seen: asyncio
             _, out = guidance_step(daemon.stack, nav, daemon.plan, daemon.guidance_gains,
                                    daemon.control_gains, period)
             apply_envelope(out.setpoint, daemon.last_setpoint, daemon.config.limits, period)
-        PREWARMS_RUN.append(loop.time())
+        count[0] += 1
 
 
 def _percentiles_ms(latencies_s) -> tuple[float, float, float]:
@@ -879,9 +877,8 @@ def main() -> None:
                 print(f"         machine while measuring: load average {r['load']:.1f} on "
                       f"{os.cpu_count()} cores, CPU steal {100 * r['steal']:.1f} %")
                 if args.prewarm_ms:
-                    print(f"         prewarms run: {len(PREWARMS_RUN)} (none when the sample "
+                    print(f"         prewarms run: {r['prewarms']} (none when the sample "
                           f"came first)")
-                    PREWARMS_RUN.clear()
                 if args.baseline_seconds > 0:
                     work_s = r["cycle_cpu_p50_ms"] * 1e-3
                     b = asyncio.run(_baseline(rate, args.baseline_seconds, tmp / f"b{rate:g}-{rep}",

@@ -79,6 +79,8 @@ from pathlib import Path
 
 import numpy as np
 
+from companiond.diagnose.pipeline import AIRCRAFT_EFFECTS  # the aircraft's own effects, not the weather's
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_diagnose_real import absurd, diagnose, finding_line, print_doc
 
@@ -157,11 +159,6 @@ def wrong_claims(doc: dict, wind_true: np.ndarray) -> list[str]:
                                                         "airspeed"):
             bad.append(f"the plant's {f['target']} is exact: {finding_line(f)}")
     return bad
-
-
-#: catalog effects that describe the aircraft (not the weather, not the sensors)
-AIRCRAFT_EFFECTS = ("actuator_lag", "actuator_delay", "control_effectiveness", "control_offset",
-                    "moment_bias", "damping_error", "drag_error", "thrust_scale", "mass_error")
 
 
 def fault_claims(doc: dict) -> list[str]:

@@ -787,6 +787,24 @@ def _window_means(problem: Problem, x: np.ndarray) -> np.ndarray:
         return np.array([np.nanmean(x[s : s + n + 1]) for s in problem.starts])
 
 
+def _half_fits(problem: Problem, base: np.ndarray, cand: Candidate, x: np.ndarray
+               ) -> tuple[list[Candidate], float, float] | None:
+    """``cand`` refitted on each half of the windows split at the median of the signal ``x``
+    (its window means): the two fits (lower half first) and the halves' mean ``x``; None when
+    ``x`` does not vary or a half has fewer than 3 windows."""
+    x_w = _window_means(problem, x)
+    ok = np.isfinite(x_w)
+    if not ok.any() or float(np.ptp(x_w[ok])) < 1e-6:
+        return None
+    med = float(np.median(x_w[ok]))
+    lo, hi = ok & (x_w <= med), ok & (x_w > med)
+    if min(np.count_nonzero(lo), np.count_nonzero(hi)) < 3:
+        return None
+    fits = [_fit_candidate(problem, base, cand.entries, cand.values, cand.onset_s,
+                           starts=problem.starts[h], max_nfev=6) for h in (lo, hi)]
+    return fits, float(np.mean(x_w[lo])), float(np.mean(x_w[hi]))
+
+
 def _vertical_wind(problem: Problem, base: np.ndarray, cand: Candidate, n_eff: float) -> Candidate:
     """The steady wind with its vertical component held at 0 unless the data evidence it.
 
@@ -892,26 +910,22 @@ def _vertical_regimes(problem: Problem, base: np.ndarray, cand: Candidate, i_wd:
     wn, we = float(value["wn"]), float(value["we"])
     w_dir = math.atan2(we, wn) if math.hypot(wn, we) > 0.5 else 0.0
     x_of = {
-        "airspeed": (_window_means(problem, speed), "m/s", 1.0),
-        "throttle": (_window_means(problem, a.delta_cmd[:, 3]), "%", 100.0),
+        "airspeed": (speed, "m/s", 1.0),
+        "throttle": (a.delta_cmd[:, 3], "%", 100.0),
         # +1 flying downwind, -1 upwind (north against south without a horizontal wind)
-        "heading": (_window_means(problem, np.cos(a.euler[:, 2] - w_dir)), "", 1.0),
+        "heading": (np.cos(a.euler[:, 2] - w_dir), "", 1.0),
     }
     informative = []
     reasons = []
     for name in _VERTICAL_SPLITS:
         x, unit, scale = x_of[name]
-        ok = np.isfinite(x)
-        med = float(np.median(x[ok])) if ok.any() else 0.0
-        halves = (problem.starts[ok & (x <= med)], problem.starts[ok & (x > med)])
-        if min(h.size for h in halves) < 3 or float(np.ptp(x[ok])) < 1e-6:
+        split = _half_fits(problem, base, cand, x)
+        if split is None:
             continue
-        fits = [_fit_candidate(problem, base, cand.entries, cand.values, cand.onset_s, starts=h,
-                               max_nfev=6) for h in halves]
+        fits, x_lo, x_hi = split
         v_lo, v_hi = (float(f.values[i_wd]) for f in fits)
         s = float(np.hypot(*(f.sigma[i_wd] if f.sigma.size > i_wd else np.nan for f in fits)))
         tol = max(3.0 * s, _VERTICAL_TOL_M_S) if math.isfinite(s) else math.inf
-        x_lo, x_hi = float(np.mean(x[ok & (x <= med)])), float(np.mean(x[ok & (x > med)]))
         if abs(v_hi - v_lo) > tol:
             label = {"airspeed": "slower and the faster", "throttle": "lower- and the higher-throttle",
                      "heading": "upwind and the downwind"}[name]

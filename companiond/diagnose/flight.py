@@ -964,7 +964,7 @@ def flight_from_series(name, series, params, airframe: Airframe, rate_hz=None, s
         noise[ch] = noise_floor(meas[airborne, j], dt)
     if imu_unshifted is not None:
         # the sensors' noise, before the fractional-sample interpolation of the shift smooths it
-        for j, ch in enumerate(("p", "q", "r", "ax", "ay", "az")):
+        for j, ch in enumerate(_IMU_KEYS):
             noise[ch] = noise_floor(imu_unshifted[airborne, j], dt)
     channels = [c for c in ("p", "q", "r", "phi", "theta", "psi", "Va", "vn", "ve", "vd")
                 if np.mean(np.isfinite(meas[airborne, OUTPUT_CHANNELS.index(c)])) > 0.9]

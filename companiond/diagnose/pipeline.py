@@ -21,6 +21,7 @@ from companiond.diagnose.explain import (
     Explanation,
     Problem,
     _fit_candidate,
+    _half_fits,
     build_problem,
     explain,
     fit_metrics,
@@ -30,7 +31,7 @@ from companiond.diagnose.flight import Flight, load_flight
 from companiond.diagnose.model import OUTPUT_CHANNELS, nominal_params
 from companiond.model.airframe import Airframe
 
-__all__ = ["SCHEMA", "Diagnosis", "diagnose_flight", "diagnose_recording"]
+__all__ = ["AIRCRAFT_EFFECTS", "SCHEMA", "Diagnosis", "diagnose_flight", "diagnose_recording"]
 
 SCHEMA = "companiond.diagnose/1"
 #: Window RMS above this many noise levels marks a mismatch window (a correct model stays
@@ -263,15 +264,10 @@ def _regime_consistency(problem: Problem, dec: Decision, base: np.ndarray) -> No
     speed = a.Va if problem.flight.pitot_ok else np.linalg.norm(a.v_ned, axis=1)
     splits = (("airspeed", speed), ("throttle", a.delta_cmd[:, 3]), ("bank", np.abs(a.euler[:, 0])))
     for name, x in splits:
-        x_w = np.array([np.nanmean(x[s : s + problem.n_steps]) for s in problem.starts])
-        if np.nanstd(x_w) < 1e-6:
+        split = _half_fits(problem, base, cand, x)
+        if split is None:
             continue
-        lo = problem.starts[x_w <= np.median(x_w)]
-        hi = problem.starts[x_w > np.median(x_w)]
-        if lo.size < 3 or hi.size < 3:
-            continue
-        fits = [_fit_candidate(problem, base, cand.entries, cand.values, cand.onset_s, starts=s,
-                               max_nfev=6) for s in (lo, hi)]
+        fits = split[0]
         for i, p in enumerate(cand.entries[0].params):
             v1, v2 = fits[0].values[i], fits[1].values[i]
             s = float(np.hypot(fits[0].sigma[i], fits[1].sigma[i]))
@@ -283,6 +279,15 @@ def _regime_consistency(problem: Problem, dec: Decision, base: np.ndarray) -> No
                     + (f" (outside [{p.plausible_lo:.3g}, {p.plausible_hi:.3g}])" if outside else "")
                     + ": it soaks up a structural error instead of describing one physical effect")
                 return
+
+
+def _evidence_checks(problem: Problem, dec: Decision, base: np.ndarray, flight: Flight,
+                     structural: bool) -> None:
+    """The data's own evidence on a claim (:func:`_check_evidence`) and, under structural
+    mismatch when that evidence does not confirm it, its regime consistency. Mutates ``dec``."""
+    confirmed = _check_evidence(dec, flight)
+    if structural and not confirmed:
+        _regime_consistency(problem, dec, base)
 
 
 def _structural_finding(problem: Problem, params: np.ndarray, score: float, fit: dict) -> dict | None:
@@ -385,7 +390,7 @@ def _sparse_residual_terms(problem: Problem, max_terms: int = 3) -> list[str]:
 #: Effects that describe the aircraft itself (its surfaces, servos, mass, aerodynamics,
 #: propulsion). Wind is the day's weather and the sensor effects the day's calibration:
 #: an identification fits those as nuisances and does not write them into the airframe.
-_AIRCRAFT_EFFECTS = ("actuator_lag", "actuator_delay", "control_effectiveness", "control_offset",
+AIRCRAFT_EFFECTS = ("actuator_lag", "actuator_delay", "control_effectiveness", "control_offset",
                      "moment_bias", "damping_error", "drag_error", "thrust_scale", "mass_error")
 
 
@@ -396,7 +401,7 @@ def _reference_check(decisions: list[Decision], reference: str | Path | Flight, 
 
     ``reference`` is a healthy recording of the same aircraft (the one the airframe was
     identified from, ``--identify-from``). Every claimed aircraft effect (see
-    :data:`_AIRCRAFT_EFFECTS`) is refitted on the reference's windows with the same airframe,
+    :data:`AIRCRAFT_EFFECTS`) is refitted on the reference's windows with the same airframe,
     from the claimed value, and weighed there by the same decision rule (explain._decide):
 
     - the reference needs it too (significant there, on the same side of nominal): it
@@ -412,7 +417,7 @@ def _reference_check(decisions: list[Decision], reference: str | Path | Flight, 
     from companiond.diagnose.explain import _decide, _effective_tau
     from companiond.diagnose.flight import RecordingUnusable
 
-    todo = [d for d in decisions if d.significant and d.candidate.entries[0].effect in _AIRCRAFT_EFFECTS]
+    todo = [d for d in decisions if d.significant and d.candidate.entries[0].effect in AIRCRAFT_EFFECTS]
     if not todo:
         return []
     name = Path(reference.path if isinstance(reference, Flight) else str(reference)).name
@@ -480,9 +485,7 @@ def _redecide_after_refusals(problem: Problem, accepted: list[Decision], nominal
             if dec2.significant:
                 _cross_validates(problem, base, refit, dec2)
             if dec2.significant:
-                confirmed = _check_evidence(dec2, flight)
-                if structural and not confirmed:
-                    _regime_consistency(problem, dec2, base)
+                _evidence_checks(problem, dec2, base, flight, structural)
             why = f"refitted without {', '.join(refused)} (refused)"
             dec.candidate, dec.cost_before, dec.p_value, dec.delta_bic = (
                 refit, dec2.cost_before, dec2.p_value, dec2.delta_bic)
@@ -513,9 +516,7 @@ def diagnose_flight(flight: Flight, airframe: Airframe, airframe_name: str, prog
     score_prev = score0
     accepted = [d for d in ex.decisions if d.significant]
     for dec in accepted:
-        confirmed = _check_evidence(dec, flight)
-        if structural_pre and not confirmed:
-            _regime_consistency(problem, dec, theta)
+        _evidence_checks(problem, dec, theta, flight, structural_pre)
     reference_notes = ([] if reference is None else
                        _reference_check(accepted, reference, airframe, progress))
     _redecide_after_refusals(problem, accepted, nominal, ex.n_samples, flight, structural_pre)
