@@ -15,6 +15,10 @@ benchmarks/bench_sitl_handoff.py share.
 - :func:`handoff_figures`: what ArduPlane's own GUIDED did after the companion stopped;
   :func:`on_leg`: a turn or a straight leg, by the true bank.
 - :func:`sent_around`: what the daemon's tlog records as sent before and after a moment.
+- :func:`daemon_traffic`: the daemon's tlog in the vehicle's time: its SET_ATTITUDE_TARGET
+  commands, its guided-target commands and the vehicle's COMMAND_ACKs;
+  :func:`applied_errors`: how far NAV_CONTROLLER_OUTPUT's nav_roll / nav_pitch were from
+  the attitude commanded.
 - :func:`fly_engaged`: ``companiond run`` started, engaged, flown.
 - :class:`Operator`: an operator's zenoh session sending the daemon's bus commands.
 - :class:`CompanionProcess`: ``companiond run`` as a real process (SIGTERM, ``kill -9``).
@@ -32,6 +36,7 @@ import sys
 import threading
 import time
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -324,6 +329,115 @@ def sent_around(tlog: Path, unix_s: float, kind: str = "SET_ATTITUDE_TARGET",
     return before, after
 
 
+@dataclass
+class DaemonTraffic:
+    """The daemon's tlog read in the vehicle's time (``time_boot_ms``).
+
+    ``attitude``: (N, 4) ``boot_s, roll_deg, pitch_deg, thrust`` of each SET_ATTITUDE_TARGET
+    (stamped by the daemon with the vehicle time it had); ``commands``: ``(boot_s, command,
+    params)`` of each COMMAND_LONG / COMMAND_INT it sent (``params`` seven floats, x / y of
+    COMMAND_INT as degrees), ``acks``: ``(boot_s, command, result)`` of the vehicle's
+    COMMAND_ACKs. The boot time of a message without ``time_boot_ms`` is interpolated from
+    the Unix stamps of the vehicle's own messages around it.
+    """
+
+    attitude: np.ndarray
+    commands: list[tuple[float, int, tuple[float, ...]]]
+    acks: list[tuple[float, int, int]]
+    boot_of_unix: tuple[np.ndarray, np.ndarray]
+
+    def boot_s(self, unix_s: float) -> float:
+        """The vehicle time at Unix time ``unix_s``."""
+        return float(np.interp(unix_s, *self.boot_of_unix))
+
+    def sent(self, command: int, since_s: float = -math.inf, until_s: float = math.inf) -> list:
+        """``(boot_s, params)`` of the commands ``command`` sent within a span."""
+        return [(t, p) for t, c, p in self.commands if c == command and since_s <= t <= until_s]
+
+    def results(self, command: int, since_s: float = -math.inf,
+                until_s: float = math.inf) -> list[int]:
+        """The vehicle's COMMAND_ACK results for ``command`` within a span."""
+        return [r for t, c, r in self.acks if c == command and since_s <= t <= until_s]
+
+    def attitude_between(self, since_s: float, until_s: float) -> np.ndarray:
+        a = self.attitude
+        return a[(a[:, 0] >= since_s) & (a[:, 0] <= until_s)] if len(a) else a
+
+
+def daemon_traffic(tlog: Path, vehicle_system: int = 1) -> DaemonTraffic:
+    """The daemon's tlog in the vehicle's time (:class:`DaemonTraffic`)."""
+    from pymavlink import mavutil
+
+    from companiond.core.frames import euler_from_quaternion
+
+    unix, boot, attitude, commands, acks = [], [], [], [], []
+    pending = []  # (unix, kind, fields) until the clock is known around them
+    log = mavutil.mavlink_connection(str(tlog))
+    try:
+        while (msg := log.recv_match()) is not None:
+            kind = msg.get_type()
+            ms = getattr(msg, "time_boot_ms", None)
+            if msg.get_srcSystem() == vehicle_system and ms is not None:
+                unix.append(msg._timestamp)
+                boot.append(ms / 1000.0)
+            if kind == "SET_ATTITUDE_TARGET":
+                roll, pitch, _ = euler_from_quaternion(np.asarray(msg.q, float))
+                attitude.append((msg.time_boot_ms / 1000.0, math.degrees(roll),
+                                 math.degrees(pitch), msg.thrust))
+            elif kind == "COMMAND_LONG":
+                pending.append((msg._timestamp, "cmd", msg.command,
+                                (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5,
+                                 msg.param6, msg.param7)))
+            elif kind == "COMMAND_INT":
+                pending.append((msg._timestamp, "cmd", msg.command,
+                                (msg.param1, msg.param2, msg.param3, msg.param4, msg.x / 1e7,
+                                 msg.y / 1e7, msg.z)))
+            elif kind == "COMMAND_ACK" and msg.get_srcSystem() == vehicle_system:
+                pending.append((msg._timestamp, "ack", msg.command, int(msg.result)))
+    finally:
+        log.close()
+    clock = (np.asarray(unix), np.asarray(boot))
+    for stamp, what, command, value in pending:
+        at = float(np.interp(stamp, *clock))
+        (commands if what == "cmd" else acks).append((at, int(command), value))
+    return DaemonTraffic(np.asarray(attitude, float).reshape(-1, 4), commands, acks, clock)
+
+
+def applied_errors(observer: Observer, attitude: np.ndarray, since_s: float, until_s: float,
+                   lag_s: float = 0.3) -> np.ndarray:
+    """(M, 2) ``|nav_roll - roll|, |nav_pitch - pitch|`` [deg] of each NAV_CONTROLLER_OUTPUT
+    in ``[since_s, until_s]`` against the command it applied: of the commands stamped in the
+    ``lag_s`` before it (the link's transit and the observer's coarse clock: a row carries the
+    latest ``time_boot_ms`` seen, up to one 25 Hz period late), the closest in roll and pitch
+    together. An empty array if none was commanded then."""
+    rows = []
+    for t, m in observer.of("NAV_CONTROLLER_OUTPUT", since_s, until_s):
+        near = attitude[(attitude[:, 0] >= t - lag_s) & (attitude[:, 0] <= t + 0.05)]
+        if not len(near):
+            continue
+        err = np.abs(near[:, 1:3] - (m.nav_roll, m.nav_pitch))
+        rows.append(err[np.argmin(err.sum(axis=1))])
+    return np.asarray(rows, float).reshape(-1, 2)
+
+
+def operator_engage(companion: CompanionProcess) -> dict:
+    """The operator's ``engage`` of a running ``companiond run``, over its own zenoh session."""
+    operator = Operator(companion.endpoint, companion.name)
+    try:
+        return operator.engage()
+    finally:
+        operator.close()
+
+
+def operator_command(companion: CompanionProcess, name: str, payload: dict | None = None) -> dict:
+    """One operator command (``disengage``, ``loiter``, ...) to a running ``companiond run``."""
+    operator = Operator(companion.endpoint, companion.name)
+    try:
+        return operator.command(name, payload)
+    finally:
+        operator.close()
+
+
 def fly_engaged(gcs_observer: Observer, workdir: Path, link: str, seconds: float,
                 leg: str | None = None, leg_timeout_s: float = 60.0,
                 **control) -> CompanionProcess:
@@ -333,11 +447,7 @@ def fly_engaged(gcs_observer: Observer, workdir: Path, link: str, seconds: float
     companion = CompanionProcess(workdir, link, **control)
     try:
         companion.wait_logged("companiond running")
-        operator = Operator(companion.endpoint, companion.name)
-        try:
-            reply = operator.engage()
-        finally:
-            operator.close()
+        reply = operator_engage(companion)
         assert reply.get("ok"), f"engage refused: {reply}"
         gcs_observer.run_for(seconds)
         if leg is not None:

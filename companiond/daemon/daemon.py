@@ -76,7 +76,7 @@ from companiond.core.samples import (
     StatusText,
     VfrHud,
 )
-from companiond.core.setpoints import AttitudeSetpoint
+from companiond.core.setpoints import AttitudeSetpoint, GuidedTargets
 from companiond.daemon.gains import DESIGN_AIRSPEED_M_S, design_gains_isolated
 from companiond.daemon.gc_control import SlackCollector
 from companiond.daemon.handoff import (
@@ -600,8 +600,13 @@ class Daemon:
                 if self.engagement is not Engagement.ENGAGED:
                     continue  # stood down while this target waited: never send it
                 now = self.clock()
-                wanted = {"course": value.course_rad % (2 * math.pi), "altitude": value.altitude_m,
-                          "airspeed": value.airspeed_m_s}
+                # ArduPlane bounds the bank of GUIDED_CHANGE_HEADING by param3 (atan(a/g)),
+                # 0.3 deg when it is 0: the limits' bank, or the aircraft flies straight on
+                targets = GuidedTargets.from_command(
+                    value.course_rad, value.altitude_m, value.airspeed_m_s,
+                    math.radians(self.config.limits.max_bank_deg))
+                wanted = {"course": targets.heading_rad, "altitude": targets.altitude_m,
+                          "airspeed": targets.airspeed_m_s}
                 steps = {"course": TARGET_COURSE_STEP_RAD, "altitude": TARGET_ALTITUDE_STEP_M,
                          "airspeed": TARGET_AIRSPEED_STEP_M_S}
                 for name, target in wanted.items():
@@ -610,7 +615,9 @@ class Daemon:
                             and now - old[1] < TARGET_REFRESH_S:
                         continue
                     if name == "course":
-                        cmd = cmds.change_heading(target, kind="course")
+                        cmd = cmds.change_heading(
+                            target, kind="course",
+                            lateral_accel_m_s2=targets.lateral_accel_limit_m_s2)
                     elif name == "altitude":
                         cmd = cmds.change_altitude(target, relative=True)
                     else:
