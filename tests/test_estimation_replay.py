@@ -14,12 +14,13 @@ import pytest
 
 from companiond.cli import main
 from companiond.core.frames import euler_from_quaternion, wrap_pi
-from companiond.core.samples import RawMessage
-from companiond.estimation import EkfParams, Health
+from companiond.core.samples import Attitude, Imu, RawMessage
+from companiond.estimation import EkfParams, Health, initial_state, step
 from companiond.estimation.review import (
     compare_with_autopilot,
     declination_from_log,
     gps_delay_from_samples,
+    imu_delay_from_samples,
     replay_samples,
     wind_from_direction,
 )
@@ -55,6 +56,41 @@ def sitl(sitl_samples, declination, sitl_gps_delay):
     return replay_samples(sitl_samples, EkfParams(gps_delay_s=sitl_gps_delay,
                                                   mag_declination_rad=declination[0]),
                           raw_types=(RawMessage,))
+
+
+def test_the_imu_delay_measured_on_the_flight_is_its_low_pass_filters(sitl_samples):
+    # SCALED_IMU is the INS_GYRO_FILTER output (20 Hz, second order: 11.3 ms of group delay);
+    # EKF3's attitude, from the unfiltered delta angles, is true of its stamp
+    assert 0.008 <= imu_delay_from_samples(sitl_samples) <= 0.014
+
+
+def _rolling(delay_s: float, amplitude_rad: float = 0.5):
+    """ATTITUDE at 50 Hz rolling 0.5 rad at 0.7 Hz, and a gyro that reads its roll rate
+    ``delay_s`` late."""
+    t = np.arange(0.0, 20.0, 0.02)
+    w = 2.0 * math.pi * 0.7
+    out = []
+    for ti in t:
+        phi = amplitude_rad * math.sin(w * ti)
+        p_late = amplitude_rad * w * math.cos(w * (ti - delay_s))
+        out.append(Attitude(ti, ti, phi, 0.0, 0.0, np.zeros(3)))
+        out.append(Imu(ti, ti, np.array([0.0, 0.0, -9.8]), np.array([p_late, 0.0, 0.0])))
+    return out
+
+
+def test_the_imu_delay_is_the_gyros_lag_behind_the_attitude():
+    assert imu_delay_from_samples(_rolling(0.012)) == pytest.approx(0.012, abs=0.0011)
+    assert imu_delay_from_samples(_rolling(0.0)) == pytest.approx(0.0, abs=0.0011)
+    assert imu_delay_from_samples(_rolling(0.012, amplitude_rad=0.0)) is None  # no rotation
+    assert imu_delay_from_samples(_rolling(0.012)[:50]) is None  # too short
+
+
+def test_the_filter_takes_an_imu_sample_as_true_of_its_stamp_less_the_delay():
+    state = initial_state()
+    sample = Imu(10.0, 10.0, np.array([0.0, 0.0, -9.8]), np.zeros(3))
+    late = step(state, sample, EkfParams(imu_delay_s=0.011))
+    assert late.pending.imu_last["SCALED_IMU"][0] == pytest.approx(9.989)
+    assert step(state, sample, EkfParams()).pending.imu_last["SCALED_IMU"][0] == 10.0
 
 
 def test_the_gps_delay_measured_on_the_flight_is_sitls(sitl_gps_delay):

@@ -473,6 +473,10 @@ def step(state: EstimatorState, sample, params: EkfParams) -> EstimatorState:
     kind = type(sample)
     if kind is LinkEvent:
         return _link_event(state, sample)
+    if kind is Imu and params.imu_delay_s:
+        # a filtered IMU describes the motion imu_delay_s before its stamp: the filter runs
+        # on the instant the reading is true of (EKF3 integrates unfiltered delta angles)
+        sample = replace(sample, time_s=sample.time_s - params.imu_delay_s)
     if state.x is None:
         return _pending_step(state, sample, params)
     fuse = _FUSION.get(kind)

@@ -107,6 +107,11 @@ class EkfParams:
 
     # --- latency and rates ---
     gps_delay_s: float = 0.2  # GPS measurement age at its time stamp [s] (EK3_GPS_DELAY)
+    # IMU sample age at its time stamp [s]: ArduPilot's SCALED_IMU is the output of its
+    # gyro and accelerometer low-pass filters (INS_GYRO_FILTER / INS_ACCEL_FILTER, 20 Hz,
+    # second order: a group delay of sqrt(2) / (2 pi 20 Hz) = 11 ms; measured 10-12 ms on real
+    # firmware); measure it with estimation.review.imu_delay_from_samples
+    imu_delay_s: float = 0.0
     history_s: float = 1.0  # length of the delayed-state buffer [s]
     heading_max_rate_hz: float = 2.0  # heading fusions per second at most (it is correlated)
     mag_max_rate_hz: float = 1.0  # compass heading fusions per second at most (its errors
@@ -179,12 +184,18 @@ class EkfParams:
             elif f.name == "mag_declination_rad":
                 if abs(value) > math.pi:
                     raise EkfParamsError(f"EkfParams.{f.name}: {value} must be within +/-pi")
-            elif f.name in ("gps_delay_s", "accel_step_noise_scale", "gps_velocity_accel_scale_s",
-                            "gps_position_accel_scale_s2", "wind_walk_height_rate_scale"):  # 0: off
+            elif f.name in ("gps_delay_s", "imu_delay_s", "accel_step_noise_scale",
+                            "gps_velocity_accel_scale_s", "gps_position_accel_scale_s2",
+                            "wind_walk_height_rate_scale"):  # 0: off
                 if value < 0.0:
                     raise EkfParamsError(f"EkfParams.{f.name}: {value} must be >= 0")
             elif value <= 0.0:
                 raise EkfParamsError(f"EkfParams.{f.name}: {value} must be > 0")
+        if self.imu_delay_s >= self.max_imu_dt_s:
+            raise EkfParamsError(
+                f"EkfParams.imu_delay_s ({self.imu_delay_s}) must be shorter than "
+                f"max_imu_dt_s ({self.max_imu_dt_s})"
+            )
         if self.gps_delay_s >= self.history_s:
             raise EkfParamsError(
                 f"EkfParams.gps_delay_s ({self.gps_delay_s}) must be shorter than "

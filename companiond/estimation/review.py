@@ -32,13 +32,17 @@ from companiond.estimation.params import EkfParams
 
 __all__ = [
     "CSV_COLUMNS", "ReplayResult", "compare_with_autopilot", "declination_from_log",
-    "gps_delay_from_samples", "replay_samples", "wind_from_direction",
+    "gps_delay_from_samples", "imu_delay_from_samples", "replay_samples", "wind_from_direction",
 ]
 
 #: Delays :func:`gps_delay_from_samples` tries [s], and the horizontal acceleration the
 #: flight must show for the answer to mean anything (RMS over the GPS fixes) [m/s^2].
 GPS_DELAY_GRID_S = np.round(np.arange(0.0, 0.41, 0.01), 2)
 GPS_DELAY_MIN_EXCITATION_M_S2 = 0.3
+#: IMU delays tried by :func:`imu_delay_from_samples` [s], and the body-rate RMS below which
+#: a flight cannot tell them apart [rad/s].
+IMU_DELAY_GRID_S = np.round(np.arange(0.0, 0.0405, 0.001), 3)
+IMU_DELAY_MIN_EXCITATION_RAD_S = 0.02
 #: Fixes spanned by one mean acceleration: over ~1 s (5 Hz GPS) the manoeuvres' slow
 #: accelerations dominate, not turbulence's fast ones, whose phase a receiver's own
 #: velocity filter shifts (ArduPlane SITL in SIM_WIND_TURB 2: two or three fixes apart
@@ -82,6 +86,50 @@ class ReplayResult:
             yield (float(self.time_s[k]), e.lat_deg, e.lon_deg, e.alt_m, x[3], x[4], x[5],
                    e.phi, e.theta, e.psi, x[10], x[11], x[12], x[16], x[17],
                    e.airspeed_m_s, self.health[k].value)
+
+
+def imu_delay_from_samples(samples) -> float | None:
+    """How old the IMU's readings are at their time stamp [s] (``EkfParams.imu_delay_s``),
+    measured on the recording; None when it cannot be told (too few samples, no autopilot
+    attitude, a flight without rotation).
+
+    The body rates implied by the autopilot's attitude (ATTITUDE's Euler angles,
+    differentiated: ``p = phi' - psi' sin theta``, ``q = theta' cos phi + psi' sin phi cos
+    theta``, ``r = psi' cos phi cos theta - theta' sin phi``) are compared with the densest IMU
+    stream's gyro shifted by each delay of :data:`IMU_DELAY_GRID_S`; the delay with the
+    smallest RMS difference. ArduPilot's EKF3 integrates the unfiltered delta angles, so its
+    attitude is true of its stamp, while SCALED_IMU reports the low-pass-filtered gyro
+    (INS_GYRO_FILTER): on real ArduPlane SITL 10-12 ms, the SIMSTATE truth's rates agreeing.
+    """
+    imu_by_source: dict[str, list] = {}
+    att = []
+    for s in samples:
+        if isinstance(s, Imu):
+            imu_by_source.setdefault(s.source, []).append((s.time_s, *s.gyro_b))
+        elif isinstance(s, Attitude):
+            att.append((s.time_s, s.phi, s.theta, s.psi))
+    imu = max(imu_by_source.values(), key=len, default=[])
+    if len(imu) < 100 or len(att) < 100:
+        return None
+    gyro = np.array(imu)
+    a = np.array(att)
+    a = a[np.argsort(a[:, 0], kind="stable")]
+    a = a[np.concatenate([[True], np.diff(a[:, 0]) > 0])]
+    t, phi, theta, psi = a[:, 0], a[:, 1], a[:, 2], np.unwrap(a[:, 3])
+    dphi, dtheta, dpsi = (np.gradient(v, t) for v in (phi, theta, psi))
+    rates = np.column_stack([dphi - dpsi * np.sin(theta),
+                             dtheta * np.cos(phi) + dpsi * np.sin(phi) * np.cos(theta),
+                             dpsi * np.cos(phi) * np.cos(theta) - dtheta * np.sin(phi)])
+    inside = (t > gyro[0, 0]) & (t + IMU_DELAY_GRID_S[-1] < gyro[-1, 0])
+    if np.count_nonzero(inside) < 100:
+        return None
+    t, rates = t[inside], rates[inside]
+    if float(np.sqrt(np.mean(rates**2))) < IMU_DELAY_MIN_EXCITATION_RAD_S:
+        return None
+    costs = [float(np.mean([(np.interp(t + d, gyro[:, 0], gyro[:, 1 + k]) - rates[:, k]) ** 2
+                            for k in range(3)]))
+             for d in IMU_DELAY_GRID_S]
+    return float(IMU_DELAY_GRID_S[int(np.argmin(costs))])
 
 
 def gps_delay_from_samples(samples) -> float | None:
