@@ -3,10 +3,10 @@
 Flies (or reads) real-firmware SITL flights and replays each through the estimator:
 attitude RMS against SIMSTATE (ours and EKF3's ATTITUDE, after the first 60 s of the log)
 and the steady-wind error against the simulated wind (SIM_WIND_SPD / SIM_WIND_DIR), ours
-and EKF3's WIND. Ours runs with the GPS delay measured on the recording
-(``estimation.review.gps_delay_from_samples``); "0.2 s delay" is the filter with the GPS
-delay at 0.2 s and EKF3's wind walk, 0.022 without the climb scaling, to show what the
-measured delay and the climb scaling are worth.
+and EKF3's WIND. Ours runs with the GPS delay and the IMU delay measured on the recording
+(``estimation.review.gps_delay_from_samples``, ``imu_delay_from_samples``: SCALED_IMU is
+ArduPilot's low-pass-filtered IMU, 10-12 ms behind the motion); "no IMU delay" is the same
+filter with the IMU taken as true of its stamp, to show what the IMU delay is worth.
 
 The flights (``--record``, ~30 s of wall time each at speedup 10) are those of the table in
 benchmarks/RESULTS.md: TAKEOFF to 100 m, five GUIDED legs (DO_REPOSITION and
@@ -39,7 +39,11 @@ from conftest import _find_shared  # noqa: E402
 from companiond.core.frames import euler_from_quaternion, wrap_pi  # noqa: E402
 from companiond.core.samples import RawMessage  # noqa: E402
 from companiond.estimation import EkfParams  # noqa: E402
-from companiond.estimation.review import gps_delay_from_samples, replay_samples  # noqa: E402
+from companiond.estimation.review import (  # noqa: E402
+    gps_delay_from_samples,
+    imu_delay_from_samples,
+    replay_samples,
+)
 from hal.recording import iter_samples  # noqa: E402
 
 FLIGHTS = {
@@ -50,7 +54,6 @@ FLIGHTS = {
 }
 #: flights of ../shared/data/sitl replayed beside the recorded ones, with their SIM_WIND_*
 SHARED_FLIGHTS = {"arduplane-guided-wind4": {"SIM_WIND_SPD": 4.0, "SIM_WIND_DIR": 30.0}}
-FIXED_DELAY = dict(gps_delay_s=0.2, wind_walk=0.022, wind_walk_height_rate_scale=0.0)
 SETTLE_S = 60.0  # after the takeoff and the first turns [s of log]
 STREAMS = (("ATTITUDE", 50), ("SCALED_IMU", 50), ("SERVO_OUTPUT_RAW", 50),
            ("GLOBAL_POSITION_INT", 25), ("SIMSTATE", 25), ("VFR_HUD", 10),
@@ -58,8 +61,11 @@ STREAMS = (("ATTITUDE", 50), ("SCALED_IMU", 50), ("SERVO_OUTPUT_RAW", 50),
            ("GPS_RAW_INT", 5), ("RAW_IMU", 1), ("SYS_STATUS", 1))
 
 
-def record(path: Path, params: dict) -> None:
-    """Fly one flight with the fixture and write it as a tlog (+ its SIM_* as JSON)."""
+def record(path: Path, params: dict, onset: dict | None = None, onset_leg: int = 2) -> None:
+    """Fly one flight with the fixture and write it as a tlog (+ its SIM_* as JSON).
+
+    ``onset``: parameters set in flight at the start of GUIDED leg ``onset_leg`` (an effect
+    with an onset, e.g. SIM_ENGINE_MUL); their vehicle time is written into the JSON."""
     import sitl  # the test fixture, only to record (it starts the SITL binary)
 
     from hal.commands import AttitudeTarget, change_speed, encode_attitude_target, reposition
@@ -83,7 +89,12 @@ def record(path: Path, params: dict) -> None:
         gcs.takeoff(100.0, timeout_s=80.0)
         gcs.guided()
         legs = [(0, 700, 22), (600, 700, 18), (600, -100, 26), (-100, -200, 20), (0, 400, 24)]
+        onset_s = None
         for i, (n, e, speed) in enumerate(legs):
+            if onset and i == onset_leg:
+                onset_s = gcs.boot_s
+                for name, value in onset.items():
+                    gcs.set_param(name, value)
             gcs.command(reposition(*latlon(n, e), 100.0, switch_to_guided=False, relative=True))
             gcs.command(change_speed(speed))
             gcs.run_for(18.0)
@@ -108,7 +119,10 @@ def record(path: Path, params: dict) -> None:
             gcs.observers.remove(burst)
             gcs.run_for(8.0)
         gcs.close()
-    path.with_suffix(".json").write_text(json.dumps({"params": params}, indent=1) + "\n")
+    meta = {"params": params}
+    if onset:
+        meta.update(onset=onset, onset_boot_s=onset_s)
+    path.with_suffix(".json").write_text(json.dumps(meta, indent=1) + "\n")
 
 
 def simulated_wind_ne(params: dict) -> np.ndarray:
@@ -117,7 +131,20 @@ def simulated_wind_ne(params: dict) -> np.ndarray:
     return -speed * np.array([math.cos(frm), math.sin(frm)])
 
 
+def _euler_at(t: np.ndarray, series_t: np.ndarray, euler: np.ndarray) -> np.ndarray:
+    """Roll, pitch, yaw interpolated at times ``t`` (yaw unwrapped first)."""
+    unwrapped = np.column_stack([euler[:, 0], euler[:, 1], np.unwrap(euler[:, 2])])
+    return np.column_stack([np.interp(t, series_t, unwrapped[:, k]) for k in range(3)])
+
+
 def score(samples, params: EkfParams, wind_ne: np.ndarray) -> dict:
+    """Attitude and wind errors of ours and EKF3's against SITL's truth.
+
+    Both estimates are interpolated to the truth's instants (SIMSTATE, read at its place in
+    the log: its true rates agree with EKF3's attitude at 0 ms and with SCALED_IMU's gyro 10-12
+    ms later, the IMU's low-pass filter). Taking ours at the IMU sample before each SIMSTATE
+    and EKF3's at the ATTITUDE after it, as an earlier version of this script did, scored
+    ours up to 20 ms behind EKF3: roll rate x 20 ms, tenths of a degree in doublets."""
     r = replay_samples(samples, params)
     raw = [s for s in samples if isinstance(s, RawMessage)]
     truth = np.array([(s.time_s, s.fields["roll"], s.fields["pitch"], s.fields["yaw"])
@@ -127,11 +154,10 @@ def score(samples, params: EkfParams, wind_ne: np.ndarray) -> dict:
     wind = np.array([(s.time_s, s.fields["direction"], s.fields["speed"])
                      for s in raw if s.type == "WIND"])
     t0 = r.time_s[0] + SETTLE_S
-    tr = truth[(truth[:, 0] > t0) & (truth[:, 0] <= r.time_s[-1])]
-    i = np.searchsorted(r.time_s, tr[:, 0], side="right") - 1
-    ours = np.degrees(wrap_pi(np.column_stack(euler_from_quaternion(r.x[i, 6:10])) - tr[:, 1:4]))
-    j = np.searchsorted(ekf3[:, 0], tr[:, 0]).clip(0, len(ekf3) - 1)
-    theirs = np.degrees(wrap_pi(ekf3[j, 1:4] - tr[:, 1:4]))
+    tr = truth[(truth[:, 0] > t0) & (truth[:, 0] <= min(r.time_s[-1], ekf3[-1, 0]))]
+    euler = np.column_stack(euler_from_quaternion(r.x[:, 6:10]))
+    ours = np.degrees(wrap_pi(_euler_at(tr[:, 0], r.time_s, euler) - tr[:, 1:4]))
+    theirs = np.degrees(wrap_pi(_euler_at(tr[:, 0], ekf3[:, 0], ekf3[:, 1:4]) - tr[:, 1:4]))
     in_air = (r.time_s > t0) & (np.hypot(r.x[:, 3], r.x[:, 4]) > 8.0)
     w = wind[wind[:, 0] > t0]
     w3 = -w[:, 2:3] * np.column_stack([np.cos(np.radians(w[:, 1])), np.sin(np.radians(w[:, 1]))])
@@ -168,19 +194,22 @@ def main() -> int:
         path = None if shared is None else shared / "data" / "sitl" / name / "flight.tlog"
         if path is not None and path.exists():
             flights.append((name, path, params))
-    print("| flight | GPS delay measured | attitude RMS deg: 0.2 s delay / ours / EKF3 | "
-          "(roll, pitch, yaw) ours; EKF3 | pitch mean deg: 0.2 s delay / ours / EKF3 | "
-          "steady-wind RMS error m/s: 0.2 s delay / ours / EKF3 |")
+    print("| flight | GPS / IMU delay measured | attitude RMS deg: no IMU delay / ours / EKF3 | "
+          "(roll, pitch, yaw) ours; EKF3 | pitch mean deg: no IMU delay / ours / EKF3 | "
+          "steady-wind RMS error m/s: no IMU delay / ours / EKF3 |")
     print("|---|---|---|---|---|---|")
     worse = []
     for name, path, params in flights:
         samples = list(iter_samples(path, raw=("SIMSTATE", "ATTITUDE", "WIND")))
         delay = gps_delay_from_samples(samples)
+        delay = 0.2 if delay is None else delay
+        imu_delay = imu_delay_from_samples(samples) or 0.0
         wind = simulated_wind_ne(params)
-        fixed = score(samples, EkfParams(**FIXED_DELAY), wind)
-        ours = score(samples, EkfParams(gps_delay_s=delay if delay is not None else 0.2), wind)
-        print(f"| {name} | {delay} s | {fixed['ours']:.2f} / {ours['ours']:.2f} / "
-              f"{ours['ekf3']:.2f} | {np.round(ours['ours_axes'], 2).tolist()}; "
+        fixed = score(samples, EkfParams(gps_delay_s=delay), wind)
+        ours = score(samples, EkfParams(gps_delay_s=delay, imu_delay_s=imu_delay), wind)
+        print(f"| {name} | {delay:.2f} / {imu_delay:.3f} s | {fixed['ours']:.2f} / "
+              f"{ours['ours']:.2f} / {ours['ekf3']:.2f} | "
+              f"{np.round(ours['ours_axes'], 2).tolist()}; "
               f"{np.round(ours['ekf3_axes'], 2).tolist()} | {fixed['ours_pitch_mean']:+.2f} / "
               f"{ours['ours_pitch_mean']:+.2f} / {ours['ekf3_pitch_mean']:+.2f} | "
               f"{fixed['wind']:.2f} / {ours['wind']:.2f} / {ours['ekf3_wind']:.2f} |", flush=True)
