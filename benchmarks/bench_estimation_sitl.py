@@ -142,9 +142,9 @@ def score(samples, params: EkfParams, wind_ne: np.ndarray) -> dict:
 
     Both estimates are interpolated to the truth's instants (SIMSTATE, read at its place in
     the log: its true rates agree with EKF3's attitude at 0 ms and with SCALED_IMU's gyro 10-12
-    ms later, the IMU's low-pass filter). Taking ours at the IMU sample before each SIMSTATE
-    and EKF3's at the ATTITUDE after it, as an earlier version of this script did, scored
-    ours up to 20 ms behind EKF3: roll rate x 20 ms, tenths of a degree in doublets."""
+    ms later, the IMU's low-pass filter). Taken at the neighbouring samples instead (ours at
+    the IMU sample before each SIMSTATE, EKF3's at the ATTITUDE after it), ours would be
+    scored up to 20 ms behind EKF3: roll rate x 20 ms, tenths of a degree in doublets."""
     r = replay_samples(samples, params)
     raw = [s for s in samples if isinstance(s, RawMessage)]
     truth = np.array([(s.time_s, s.fields["roll"], s.fields["pitch"], s.fields["yaw"])

@@ -67,9 +67,15 @@ def _p(finding: dict) -> float:
     return float("nan") if p is None else float(p)
 
 
+def _p_text(finding: dict) -> str:
+    p = _p(finding)
+    return "-" if p != p else f"{p:.2g}"  # NaN: the finding carries no test
+
+
 def _describe(finding: dict) -> str:
-    params = ", ".join(f"{k} {v:.3g}" if isinstance(v, int | float) else f"{k} {v}"
-                       for k, v in (finding.get("params") or {}).items())
+    # scalars only: a structural mismatch's increments and residual terms are its own table
+    params = ", ".join(f"{k} {v:.3g}" for k, v in (finding.get("params") or {}).items()
+                       if isinstance(v, int | float) and not isinstance(v, bool))
     onset = finding.get("t_start_s")
     where = f" from {onset:.0f} s" if isinstance(onset, int | float) else ""
     return f"{finding.get('effect')} {finding.get('target') or ''} ({params}){where}".replace(
@@ -82,10 +88,10 @@ def claims_of(doc: dict) -> tuple[str, str]:
     findings = doc.get("findings") or []
     claimed = [f for f in findings if f.get("significant")]
     if claimed:
-        return "; ".join(map(_describe, claimed)), ", ".join(f"{_p(f):.2g}" for f in claimed)
+        return "; ".join(map(_describe, claimed)), ", ".join(map(_p_text, claimed))
     if findings:
         best = min(findings, key=_p)
-        return f"nothing (best candidate: {_describe(best)})", f"{_p(best):.2g}"
+        return f"nothing (best candidate: {_describe(best)})", _p_text(best)
     return "nothing", "-"
 
 

@@ -124,15 +124,21 @@ async def _fly_mission(link: str, observer: Observer, seconds: float, tier: str,
     from hal.links import LinkConfig, open_link
 
     base = DaemonConfig()
+    # Tracking is measured, not the link's watchdog: on the shared 2-core machine a niced
+    # process is starved for seconds at a time (measured: 1.5-1.8 s without a heartbeat read,
+    # the link declared lost mid-flight), so the watchdog is at its 10 s maximum; the failure
+    # monitor, whose fits share the loop, is off.
     config = dataclasses.replace(
-        base, vehicle=dataclasses.replace(base.vehicle, link=link),
+        base, vehicle=dataclasses.replace(base.vehicle, link=link, heartbeat_timeout_s=10.0),
         control=dataclasses.replace(base.control, setpoint_tier=tier),
+        monitor=dataclasses.replace(base.monitor, enabled=False),
         bus=dataclasses.replace(base.bus, enabled=False),
         logging=dataclasses.replace(base.logging, data_dir=str(workdir)))
     cycles: list[dict] = []
     workdir.mkdir(parents=True, exist_ok=True)
-    async with open_link(link, LinkConfig(tlog_path=str(tlog_path(workdir)))) as mav:
-        daemon = Daemon(config, mav, on_cycle=cycles.append)
+    link_config = LinkConfig(tlog_path=str(tlog_path(workdir)), heartbeat_timeout_s=10.0)
+    async with open_link(link, link_config) as mav:
+        daemon = Daemon(config, mav, on_cycle=cycles.append, manage_gc=True)
         task = asyncio.create_task(daemon.run(), name="daemon")
         try:
             while daemon.engage("benchmark") is not None:
@@ -149,7 +155,7 @@ async def _fly_mission(link: str, observer: Observer, seconds: float, tier: str,
                     await task
             except TimeoutError:
                 task.cancel()
-    return cycles, daemon.plan
+    return cycles, daemon.plan, list(daemon.events)
 
 
 def fly_mission(workdir: Path, seconds: float, wind: tuple[float, float], tier: str,
@@ -166,11 +172,15 @@ def fly_mission(workdir: Path, seconds: float, wind: tuple[float, float], tier: 
         gcs.guided()
         with Observer(gcs, MISSION_STREAMS) as observer:
             link = f"tcp:127.0.0.1:{proc.ports.serial1}"
-            cycles, plan = asyncio.run(_fly_mission(link, observer, seconds, tier,
-                                                    workdir / "run"))
+            cycles, plan, events = asyncio.run(_fly_mission(link, observer, seconds, tier,
+                                                            workdir / "run"))
             _, pos = observer.of("GLOBAL_POSITION_INT")[-1]
             home_alt_m = (pos.alt - pos.relative_alt) / 1000.0  # ArduPilot's home
             rows = _truth_rows(observer, cycles, plan.mission.home, wind_ne, home_alt_m)
+    lost = [e for e in events if e.kind in ("transition", "link") and e.old == "engaged"
+            and not e.reason.startswith("shutting down")]
+    if lost:
+        raise RuntimeError(f"the daemon stood down mid-flight: {lost[0].reason}")
     _, total = score_rows(rows)
     # the rows score_rows scores: after the entry leg and the settling time
     entry_end = next((i for i, r in enumerate(rows) if r["waypoint"] != rows[0]["waypoint"]),
