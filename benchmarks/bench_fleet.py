@@ -1,12 +1,13 @@
 """Fleet diagnosis throughput and the generated fleet's trend detection.
 
-Flies the generated fleet (companiond.fleet.plan_fleet: by default 8 Aerosondes x 12
-flights of 20 s on the sim bridge; vehicle 2's aileron loses 2 % a flight, vehicle 5 gains
-parasitic drag after its sixth flight), then diagnoses a sample of it serially (in this
-process), on a LocalCluster of 1 worker and of 2 workers (no cache, the same recordings each
-time), and prints recordings per minute, the 2-worker/1-worker ratio and the scheduler's
-overhead per recording (a worker's wall time less the diagnoses' own compute time). Last,
-with ``--report``, the whole fleet on 2 workers and the fleet report's named vehicles.
+Flies the generated fleet (companiond.fleet.plan_fleet: by default 8 vehicles x 12 flights
+of 20 s, six Aerosondes on the sim bridge and two Cessna 172s on the JSBSim plant; vehicle
+2's aileron loses 2 % a flight, vehicle 5 gains parasitic drag after its sixth flight),
+then diagnoses a sample of it serially (in this process), on a LocalCluster of 1 worker and
+of 2 workers (no cache, the same recordings each time), and prints recordings per minute,
+the 2-worker/1-worker ratio and the scheduler's overhead per recording (a worker's wall time
+less the diagnoses' own compute time). Last, with ``--report``, the whole fleet on 2 workers
+and the fleet report's named vehicles.
 
     nice -n 10 python benchmarks/bench_fleet.py --out /tmp/bench-fleet [--sample 8] [--report]
 """
@@ -40,17 +41,20 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=20.0, help="flight length [s]")
     ap.add_argument("--drag-after", type=int, default=6,
                     help="the drag rise comes after this flight (default 6)")
+    ap.add_argument("--jsbsim", type=int, default=2,
+                    help="the last N vehicles are JSBSim Cessna 172s (default 2)")
     ap.add_argument("--sample", type=int, default=8,
                     help="recordings in each throughput run (default 8)")
     ap.add_argument("--report", action="store_true", help="then the whole fleet and its report")
     args = ap.parse_args()
 
-    plan = plan_fleet(args.vehicles, args.flights, drag=min(5, args.vehicles),
-                      drag_after=args.drag_after)
+    plan = plan_fleet(args.vehicles, args.flights, drag=min(5, args.vehicles - args.jsbsim),
+                      drag_after=args.drag_after, jsbsim=args.jsbsim)
     t0 = time.monotonic()
     paths = fly_fleet(plan, args.out / "recordings", duration_s=args.duration, processes=2)
     print(f"machine: {platform.node()}, {os.cpu_count()} cores; fleet {args.vehicles} x "
-          f"{args.flights} flights of {args.duration:.0f} s flown in {time.monotonic() - t0:.0f} s")
+          f"{args.flights} flights of {args.duration:.0f} s ({args.jsbsim} vehicles on JSBSim) "
+          f"flown in {time.monotonic() - t0:.0f} s")
     # the sample mixes vehicles and flights as the fleet does (every k-th recording)
     sample = paths[::max(len(paths) // args.sample, 1)][:args.sample]
     rows = []

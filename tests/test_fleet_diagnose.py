@@ -20,6 +20,8 @@ import pytest
 from free_port import free_port
 
 from companiond.fleet import diagnose_fleet, diagnose_one, expand_recordings, fly_fleet, plan_fleet
+from companiond.fleet.run import recording_key
+from companiond.model.airframe import airframe_to_toml, load_airframe
 
 pytest.importorskip("distributed")
 
@@ -30,7 +32,9 @@ DASK = str(Path(sys.executable).with_name("dask"))
 @pytest.fixture(scope="module")
 def fleet(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("fleet")
-    plan = plan_fleet(3, 4, servo=1, drag=2, servo_loss=0.05, drag_rise=0.02, drag_after=2)
+    # three Aerosondes on the sim bridge and a Cessna on JSBSim (uav04, its airframe beside it)
+    plan = plan_fleet(4, 4, servo=1, drag=2, servo_loss=0.05, drag_rise=0.02, drag_after=2,
+                      jsbsim=1)
     fly_fleet(plan, out, duration_s=20.0, processes=2)
     (out / "uav03" / "uav03_2026-03-09_f05.tlog").write_bytes(b"not a telemetry log\n" * 50)
     return out
@@ -40,7 +44,7 @@ def fleet(tmp_path_factory) -> Path:
 def report(fleet, tmp_path_factory) -> tuple[Path, dict, str]:
     out = tmp_path_factory.mktemp("report")
     proc = subprocess.run([*COMPANIOND, "diagnose", str(fleet), "--fleet-report", str(out),
-                           "--workers", "2"], capture_output=True, text=True, timeout=600)
+                           "--workers", "2"], capture_output=True, text=True, timeout=1800)
     assert proc.returncode == 0, proc.stderr[-3000:]
     return out, json.loads((out / "fleet.json").read_text()), proc.stdout + proc.stderr
 
@@ -52,7 +56,7 @@ def test_the_trends_name_the_weakening_servo_and_the_drag_rise_and_no_healthy_ve
     assert {("uav01", "aileron_effectiveness"), ("uav02", "parasitic_drag")} <= set(named), named
     # Known limit: the emulated ArduPlane mixes the aileron into the rudder, and on 20 s
     # flights the diagnosis's unclaimed rudder-effectiveness candidate follows the weakening
-    # aileron; nothing else on uav01 and nothing on the other two vehicles is named.
+    # aileron; nothing else on uav01 and nothing on the other vehicles is named.
     assert set(named) - {("uav01", "aileron_effectiveness"), ("uav02", "parasitic_drag"),
                          ("uav01", "rudder_effectiveness")} == set(), named
     assert named[("uav02", "parasitic_drag")]["leaves_scatter_at_flight"] == 3
@@ -62,7 +66,11 @@ def test_the_trends_name_the_weakening_servo_and_the_drag_rise_and_no_healthy_ve
     # grouped by vehicle and date, the failing file reported with its reason, not stopping
     assert [f["date"] for f in doc["vehicles"]["uav02"]["flights"]] == [
         "2026-03-02", "2026-03-03", "2026-03-04", "2026-03-05"]
-    assert doc["recordings"] == 13 and doc["diagnosed"] == 12
+    assert doc["recordings"] == 17 and doc["diagnosed"] == 16
+    # the Cessna is diagnosed against its own airframe and compared with its own type only
+    assert doc["vehicles"]["uav04"]["aircraft"] == "c172p"
+    assert {v["aircraft"] for k, v in doc["vehicles"].items() if k != "uav04"} == {"aerosonde"}
+    assert doc["parameters"]["aileron_effectiveness"]["aircraft"]["c172p"]["vehicles"] == ["uav04"]
     [bad] = doc["failed"]
     assert bad["recording"] == "uav03_2026-03-09_f05.tlog" and bad["reason"]
     assert "\n" not in bad["reason"] and "Traceback" not in text
@@ -75,8 +83,23 @@ def test_a_rerun_diagnoses_only_what_is_new(report, fleet):
     proc = subprocess.run([*COMPANIOND, "diagnose", str(fleet), "--fleet-report", str(out),
                            "--workers", "0"], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
-    assert "13 of 13 recordings from the cache" in proc.stderr
+    assert "17 of 17 recordings from the cache" in proc.stderr
     assert json.loads((out / "fleet.json").read_text()) == doc
+
+
+def test_a_vehicle_with_its_own_airframe_gets_the_document_diagnose_gives_that_file_alone(
+        report, fleet, tmp_path):
+    out, _, _ = report
+    cessna = sorted((fleet / "uav04").glob("*.tlog"))[0]
+    alone = tmp_path / "alone.json"
+    proc = subprocess.run([*COMPANIOND, "diagnose", str(cessna), "--airframe",
+                           str(fleet / "uav04" / "airframe.toml"), "--json", str(alone),
+                           "--quiet"], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    key = recording_key(cessna, airframe_to_toml(load_airframe(fleet / "uav04" / "airframe.toml")),
+                        2)
+    cached = json.loads((out / "cache" / f"{key}.json").read_text())["document"]
+    assert json.loads(alone.read_text()) == cached
 
 
 def test_without_dask_or_with_a_bad_input_one_line_and_exit_2(tmp_path):

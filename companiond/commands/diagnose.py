@@ -12,7 +12,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help=".tlog, .bin, .csv or an ALFA folder; with --fleet-report, any "
                              "number of recordings, folders and globs")
     parser.add_argument("--airframe", default="aerosonde", metavar="FILE_OR_NAME",
-                        help="airframe file or built-in name (default aerosonde)")
+                        help="airframe file or built-in name (default aerosonde); with --fleet-report, for "
+                             "every recording whose folder holds no airframe.toml of its own")
     parser.add_argument("--json", metavar="OUT.json", help="write the companiond.diagnose/1 document")
     parser.add_argument("--report", metavar="OUT_DIR", help="write plots and an HTML page")
     parser.add_argument("--identify-from", metavar="HEALTHY_RECORDING",

@@ -8,8 +8,10 @@ surface, parasitic drag, thrust, the airspeed sensor's scale, the accelerometer 
 biases. A flight whose findings do not name a parameter flew it at the airframe's nominal
 value to the diagnosis's resolution, and counts as nominal (marked ``found: false``).
 
-Recordings are grouped by vehicle and ordered by date (:func:`vehicle_and_date`). For every
-parameter the fleet's centre is the median over every flight of every vehicle and its
+Recordings are grouped by vehicle and ordered by date (:func:`vehicle_and_date`). A vehicle
+is compared with the vehicles of its own aircraft type (the airframe it was diagnosed
+against: a Cessna's drag is not an Aerosonde's). For every parameter and aircraft type the
+fleet's centre is the median over every flight of every vehicle of that type and its
 scatter 1.4826 x the median absolute deviation (robust: the few vehicles that drift do not
 widen it). A flight lies outside the scatter when it is further from the centre than
 ``max(SCATTER_K x scatter, SIGMA_K x its own uncertainty, the parameter's resolution)``;
@@ -147,6 +149,7 @@ def fleet_report(results: Iterable) -> dict[str, Any]:
     folders = {Path(r.path).parent for r in results}
     shared = len(folders) == 1
     flights: dict[str, list[dict]] = {}
+    aircraft_of: dict[str, str] = {}
     failed = []
     for r in results:
         vehicle, date = vehicle_and_date(r.path, shared)
@@ -155,6 +158,7 @@ def fleet_report(results: Iterable) -> dict[str, Any]:
                            "reason": r.reason})
             continue
         doc = r.document
+        aircraft_of.setdefault(vehicle, r.aircraft or doc.get("airframe", ""))
         flights.setdefault(vehicle, []).append({
             "recording": Path(r.path).name, "date": date.isoformat() if date else None,
             "score_before": doc["baseline"]["score"], "score_after": doc["final"]["score"],
@@ -167,56 +171,72 @@ def fleet_report(results: Iterable) -> dict[str, Any]:
         items.sort(key=lambda f: (f["date"] or "", f["recording"]))
         for i, f in enumerate(items, 1):
             f["flight"] = i
+    types: dict[str, list[str]] = {}
+    for vehicle in sorted(flights):
+        types.setdefault(aircraft_of[vehicle], []).append(vehicle)
     parameters, outliers, trends = {}, [], {v: {} for v in flights}
     for p in PARAMETERS:
-        values = np.array([f["params"][p.name]["value"] for items in flights.values()
-                           for f in items])
-        if values.size == 0:
-            continue
-        centre = float(np.median(values))
-        scatter = float(_MAD_TO_SIGMA * np.median(np.abs(values - centre)))
-        parameters[p.name] = {"label": p.label, "unit": p.unit, "nominal": p.nominal,
-                              "fleet_centre": centre, "fleet_scatter": scatter,
-                              "resolution": p.resolution,
-                              "found_in": int(sum(f["params"][p.name]["found"]
-                                                  for items in flights.values() for f in items))}
-        for vehicle, items in flights.items():
-            x = np.array([f["flight"] for f in items], float)
-            y = np.array([f["params"][p.name]["value"] for f in items])
-            slope, slope_sigma = _slope(x, y)
-            outside = []
-            for f in items:
-                entry = f["params"][p.name]
-                sigma = entry["sigma"] or 0.0
-                limit = max(SCATTER_K * scatter, SIGMA_K * sigma, p.resolution)
-                entry["outside"] = bool(abs(entry["value"] - centre) > limit)
-                outside.append(entry["outside"])
-            trends[vehicle][p.name] = {"slope_per_flight": slope, "slope_sigma": slope_sigma,
-                                       "first": float(y[0]), "last": float(y[-1])}
-            run = 0
-            for o in reversed(outside):
-                if not o:
-                    break
-                run += 1
-            if run >= PERSIST:
-                first = items[len(items) - run]
-                outliers.append({
-                    "vehicle": vehicle, "parameter": p.name, "label": p.label,
-                    "leaves_scatter_at_flight": first["flight"], "date": first["date"],
-                    "recording": first["recording"], "value": first["params"][p.name]["value"],
-                    "last_value": float(y[-1]), "fleet_centre": centre,
-                    "limit": max(SCATTER_K * scatter, p.resolution),
-                    "slope_per_flight": slope, "slope_sigma": slope_sigma})
+        by_type = {}
+        for aircraft, vehicles in types.items():
+            group = [f for v in vehicles for f in flights[v]]
+            values = np.array([f["params"][p.name]["value"] for f in group])
+            centre = float(np.median(values))
+            scatter = float(_MAD_TO_SIGMA * np.median(np.abs(values - centre)))
+            by_type[aircraft] = {"fleet_centre": centre, "fleet_scatter": scatter,
+                                 "vehicles": vehicles,
+                                 "found_in": int(sum(f["params"][p.name]["found"] for f in group))}
+            for vehicle in vehicles:
+                outliers += _vehicle_trend(p, vehicle, aircraft, flights[vehicle], centre, scatter,
+                                           trends[vehicle])
+        if by_type:
+            parameters[p.name] = {"label": p.label, "unit": p.unit, "nominal": p.nominal,
+                                  "resolution": p.resolution,
+                                  "found_in": sum(t["found_in"] for t in by_type.values()),
+                                  "aircraft": by_type}
     return {
         "schema": FLEET_SCHEMA,
         "recordings": len(results), "diagnosed": len(results) - len(failed),
         "failed": failed,
-        "method": {"centre": "median over every flight", "scatter": "1.4826 x MAD",
+        "method": {"centre": "median over every flight of the vehicle's aircraft type",
+                   "scatter": "1.4826 x MAD",
                    "scatter_k": SCATTER_K, "sigma_k": SIGMA_K, "persist_flights": PERSIST},
         "parameters": parameters,
         "outliers": outliers,
-        "vehicles": {v: {"flights": flights[v], "trends": trends[v]} for v in sorted(flights)},
+        "vehicles": {v: {"aircraft": aircraft_of[v], "flights": flights[v], "trends": trends[v]}
+                     for v in sorted(flights)},
     }
+
+
+def _vehicle_trend(p: Parameter, vehicle: str, aircraft: str, items: list[dict], centre: float,
+                   scatter: float, trends: dict) -> list[dict]:
+    """Mark each of a vehicle's flights inside or outside its type's scatter, record its trend
+    in ``trends``; the vehicle's outlier entry when its last flights leave the scatter."""
+    x = np.array([f["flight"] for f in items], float)
+    y = np.array([f["params"][p.name]["value"] for f in items])
+    slope, slope_sigma = _slope(x, y)
+    outside = []
+    for f in items:
+        entry = f["params"][p.name]
+        sigma = entry["sigma"] or 0.0
+        limit = max(SCATTER_K * scatter, SIGMA_K * sigma, p.resolution)
+        entry["outside"] = bool(abs(entry["value"] - centre) > limit)
+        outside.append(entry["outside"])
+    trends[p.name] = {"slope_per_flight": slope, "slope_sigma": slope_sigma,
+                      "first": float(y[0]), "last": float(y[-1])}
+    run = 0
+    for o in reversed(outside):
+        if not o:
+            break
+        run += 1
+    if run < PERSIST:
+        return []
+    first = items[len(items) - run]
+    return [{"vehicle": vehicle, "aircraft": aircraft, "parameter": p.name, "label": p.label,
+             "leaves_scatter_at_flight": first["flight"], "date": first["date"],
+             "recording": first["recording"], "value": first["params"][p.name]["value"],
+             "last_value": float(y[-1]), "fleet_centre": centre,
+             "limit": max(SCATTER_K * scatter, p.resolution),
+             "slope_per_flight": slope, "slope_sigma": slope_sigma}]
 
 
 def summary_lines(doc: dict) -> list[str]:
@@ -246,9 +266,11 @@ def _plot(doc: dict, name: str) -> str:
     par = doc["parameters"][name]
     named = {o["vehicle"] for o in doc["outliers"] if o["parameter"] == name}
     fig, ax = plt.subplots(figsize=(7.5, 3.2))
-    limit = max(SCATTER_K * par["fleet_scatter"], par["resolution"])
-    ax.axhspan(par["fleet_centre"] - limit, par["fleet_centre"] + limit, color="0.9",
-               label="fleet scatter")
+    for k, (aircraft, group) in enumerate(par["aircraft"].items()):
+        limit = max(SCATTER_K * group["fleet_scatter"], par["resolution"])
+        label = "fleet scatter" + (f" ({aircraft})" if len(par["aircraft"]) > 1 else "")
+        ax.axhspan(group["fleet_centre"] - limit, group["fleet_centre"] + limit,
+                   color=("0.9", "#dde8f5", "#f5e6dd")[k % 3], label=label)
     for vehicle, v in doc["vehicles"].items():
         x = [f["flight"] for f in v["flights"]]
         y = [f["params"][name]["value"] for f in v["flights"]]

@@ -13,6 +13,11 @@ scheduler of a cluster started as Dask users start one (``dask scheduler``,
 its task back to the scheduler, which runs it on another worker; a task's key is its
 recording's content hash, so a recording is diagnosed once however many times it is listed.
 
+Each recording is diagnosed against its vehicle's airframe: an ``airframe.toml`` in the
+recording's folder (a vehicle's folder carries its aircraft's file, as each flight folder of
+a benchmark set does), else the run's ``--airframe``. A fleet of several aircraft types is
+one run.
+
 A recording that cannot be diagnosed comes back as a failed result with its one-line
 reason (the reason ``diagnose`` would print), beside the others. Results are cached by
 content hash (the recording's bytes, the airframe file's text, ``max_effects``, the
@@ -37,12 +42,14 @@ from companiond import __version__
 from companiond.diagnose import SCHEMA, RecordingUnusable, Settings, diagnose_recording
 from companiond.model.airframe import AirframeError, airframe_to_toml, load_airframe
 
-__all__ = ["RECORDING_SUFFIXES", "FleetError", "FleetResult", "RecordingResult",
-           "diagnose_fleet", "diagnose_one", "expand_recordings", "recording_key",
+__all__ = ["RECORDING_SUFFIXES", "VEHICLE_AIRFRAME", "FleetError", "FleetResult", "RecordingResult",
+           "airframe_for", "diagnose_fleet", "diagnose_one", "expand_recordings", "recording_key",
            "require_dask"]
 
 #: What a folder is searched for (recording.md's formats); never a ``*.truth.json`` sidecar.
 RECORDING_SUFFIXES = (".tlog", ".bin", ".csv")
+#: A vehicle's own airframe file, beside its recordings; it overrides the run's airframe.
+VEHICLE_AIRFRAME = "airframe.toml"
 #: A cluster's scheduler must answer within this long [s] (a cluster on the same network).
 SCHEDULER_TIMEOUT_S = 20.0
 MISSING_DASK = ("fleet diagnosis needs Dask's distributed scheduler: "
@@ -64,6 +71,7 @@ class RecordingResult:
     reason: str = ""
     compute_s: float = 0.0  # the diagnosis itself, in its worker [s]
     cached: bool = False
+    aircraft: str = ""  # the airframe's own name (the fleet's scatter is per aircraft type)
 
 
 @dataclass(frozen=True, slots=True)
@@ -119,6 +127,13 @@ def recording_key(path: Path, airframe_text: str, max_effects: int) -> str:
     return h.hexdigest()[:32]
 
 
+def airframe_for(path: str | Path, default: str) -> str:
+    """The airframe a recording is diagnosed against: :data:`VEHICLE_AIRFRAME` in its
+    folder, else ``default`` (a built-in name or a file)."""
+    own = Path(path).parent / VEHICLE_AIRFRAME
+    return str(own) if own.is_file() else default
+
+
 def airframe_name(airframe: str) -> str:
     """The name the document gives the airframe (as ``companiond diagnose`` names it)."""
     return Path(airframe).stem if Path(airframe).exists() else airframe
@@ -142,7 +157,8 @@ def diagnose_one(path: str, airframe: str, max_effects: int = 2) -> dict[str, An
     except Exception as exc:  # any other failure is this recording's, reported with it
         return {"ok": False, "reason": f"{type(exc).__name__}: {exc}".splitlines()[0],
                 "compute_s": time.monotonic() - start}
-    return {"ok": True, "document": document, "compute_s": time.monotonic() - start}
+    return {"ok": True, "document": document, "aircraft": af.name,
+            "compute_s": time.monotonic() - start}
 
 
 def _bar(done: int, total: int, width: int = 30) -> str:
@@ -167,32 +183,37 @@ def diagnose_fleet(recordings: Iterable[str | Path], airframe: str = "aerosonde"
     Parameters
     ----------
     recordings : recording files (:func:`expand_recordings` turns folders and globs into them).
-    airframe : built-in name or airframe file, for every recording.
+    airframe : built-in name or airframe file, for every recording without its own
+        (:func:`airframe_for`).
     cache_dir : results by content hash; a cached recording is not diagnosed again.
     scheduler : ``tcp://HOST:8786`` of a running Dask scheduler; None starts a LocalCluster
         of ``workers`` processes (``workers=0``: in this process, one after the other).
     progress : a line per finished recording, with a bar.
     """
     paths = [Path(p) for p in recordings]
-    text = _airframe_text(airframe)
+    airframes = [airframe_for(p, airframe) for p in paths]
+    texts = {a: _airframe_text(a) for a in dict.fromkeys(airframes)}
     cache = None if cache_dir is None else Path(cache_dir)
     if cache is not None:
         cache.mkdir(parents=True, exist_ok=True)
-    keys = [recording_key(p, text, max_effects) for p in paths]
+    keys = [recording_key(p, texts[a], max_effects) for p, a in zip(paths, airframes, strict=True)]
+    airframe_of = dict(zip(keys, airframes, strict=True))
     done: dict[str, RecordingResult] = {}
     for path, key in zip(paths, keys, strict=True):
         entry = _cache_path(cache, key)
         if entry is not None and entry.is_file() and key not in done:
             raw = json.loads(entry.read_text())
             done[key] = RecordingResult(str(path), key, raw["ok"], raw.get("document"),
-                                        raw.get("reason", ""), raw.get("compute_s", 0.0), True)
+                                        raw.get("reason", ""), raw.get("compute_s", 0.0), True,
+                                        raw.get("aircraft", ""))
     todo = {key: path for path, key in zip(paths, keys, strict=True) if key not in done}
     total, t0 = len(set(keys)), time.monotonic()
     counter = {"n": len(done)}
 
     def finished(key: str, raw: dict[str, Any]) -> None:
         result = RecordingResult(str(todo[key]), key, raw["ok"], raw.get("document"),
-                                 raw.get("reason", ""), raw.get("compute_s", 0.0))
+                                 raw.get("reason", ""), raw.get("compute_s", 0.0),
+                                 aircraft=raw.get("aircraft", ""))
         done[key] = result
         entry = _cache_path(cache, key)
         if entry is not None and raw.get("cacheable", True):
@@ -211,9 +232,9 @@ def diagnose_fleet(recordings: Iterable[str | Path], airframe: str = "aerosonde"
     used_workers = workers
     if todo and scheduler is None and workers == 0:
         for key, path in todo.items():
-            finished(key, diagnose_one(str(path), airframe, max_effects))
+            finished(key, diagnose_one(str(path), airframe_of[key], max_effects))
     elif todo:
-        used_workers = _run_on_dask(todo, airframe, max_effects, scheduler, workers,
+        used_workers = _run_on_dask(todo, airframe_of, max_effects, scheduler, workers,
                                     finished, stats)
     wall = time.monotonic() - t0
     # a recording listed twice (or a copy under another name) was diagnosed once
@@ -231,7 +252,7 @@ def require_dask() -> None:
         raise FleetError(MISSING_DASK) from None
 
 
-def _run_on_dask(todo: dict[str, Path], airframe: str, max_effects: int,
+def _run_on_dask(todo: dict[str, Path], airframe_of: dict[str, str], max_effects: int,
                  scheduler: str | None, workers: int, finished, stats: dict) -> int:
     try:
         # Dask is the optional `fleet` extra: imported only when a fleet run needs it
@@ -256,7 +277,7 @@ def _run_on_dask(todo: dict[str, Path], airframe: str, max_effects: int,
         raise FleetError(f"no Dask scheduler answers at {scheduler}: {exc}") from None
     try:
         n_workers = len(client.scheduler_info()["workers"])
-        futures = {client.submit(diagnose_one, str(path), airframe, max_effects,
+        futures = {client.submit(diagnose_one, str(path), airframe_of[key], max_effects,
                                  key=f"diagnose-{key}", pure=False): key
                    for key, path in todo.items()}
         t_submit = time.monotonic()
