@@ -285,3 +285,35 @@ def test_a_vehicle_failing_its_signature_is_said_in_the_log_the_health_and_the_r
     assert "rejected: bad signature" in health["link"] and health["signature_rejected"] > 10
     assert refusal is not None and refusal.startswith("no vehicle heartbeat yet (")
     assert "rejected: bad signature" in refusal
+
+
+def test_a_daemon_held_up_behind_its_link_loses_it_once_and_regains_it_at_a_fresh_heartbeat():
+    """The daemon was held up for 5 s (a starved process) while the link kept reading the
+    vehicle's 1 Hz heartbeats, stamped as they arrived. Its first cycle after the stall
+    finds the newest heartbeat it has *processed* 5 s old and loses the link; the queued
+    heartbeats it then reads are older than the timeout and do not bring the link back one
+    by one (each followed by a cycle that would lose it again), the first fresh one does.
+    No link at all is needed: the daemon's state machine is driven with samples."""
+    from companiond.core.samples import Heartbeat
+
+    now = {"s": 0.0}
+    daemon = Daemon(DaemonConfig(control=ControlConfig(autostart=False)), link=None,
+                    clock=lambda: now["s"])
+
+    def heartbeat(received_s: float) -> Heartbeat:
+        return Heartbeat(received_s, received_s, 1, 1, 1, 3, 0x81 | 0x80, int(PlaneMode.GUIDED), 4)
+
+    for t in (0.0, 1.0, 2.0):
+        now["s"] = t
+        daemon.on_sample(heartbeat(t))
+        daemon.cycle(t)
+    now["s"] = 7.5  # held up from 2.0 s; heartbeats at 3..7 s queued meanwhile
+    daemon.cycle(now["s"])
+    for t in (3.0, 4.0, 5.0, 6.0, 7.0):
+        daemon.on_sample(heartbeat(t))
+        now["s"] += 0.01
+        daemon.cycle(now["s"])
+    links = [(e.old, e.new) for e in daemon.events if "disconnected" in (e.old, e.new)]
+    assert links == [("disconnected", "standby"), ("standby", "disconnected"),
+                     ("disconnected", "standby")], [(e.old, e.new, e.reason) for e in daemon.events]
+    assert daemon.engagement is Engagement.STANDBY

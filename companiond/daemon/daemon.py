@@ -493,7 +493,11 @@ class Daemon:
         self.vehicle.armed = hb.armed
         if hb.mode_name != "GUIDED":
             self.targets_outstanding = False  # every mode change clears the guided targets
-        if self.engagement is Engagement.DISCONNECTED:
+        # A heartbeat older than the timeout (a backlog read after the daemon was held up)
+        # does not bring the link back: the first fresh one does. Otherwise each queued
+        # heartbeat would bring it up and the next cycle would lose it again.
+        stale = self.clock() - self.vehicle.heartbeat_rx_s > self.config.vehicle.heartbeat_timeout_s
+        if self.engagement is Engagement.DISCONNECTED and not stale:
             self._transition(EngagementEvent.LINK_UP, "vehicle heartbeat", kind="link")
             if not self.ready_sent:
                 self.notifier.ready(f"vehicle {hb.system_id} in {hb.mode_name}")
