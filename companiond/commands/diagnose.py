@@ -23,6 +23,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="a healthy flight of the same aircraft (FILE or FILE@T0:T1), the one "
                              "--airframe was identified from: a claim it needs too describes the "
                              "airframe model and is not claimed (default: --identify-from's flight)")
+    parser.add_argument("--write-airframe", metavar="OUT.toml",
+                        help="write the airframe with the model terms diagnose claimed (and the "
+                             "changes of the family's coefficients that come with them), which "
+                             "companiond sim can fly")
     parser.add_argument("--max-effects", type=int, default=2, help="catalog effects to combine (default 2)")
     parser.add_argument("--false-alarm", type=float, default=0.01, metavar="P",
                         help="probability of any claim on a recording the model explains, per "
@@ -98,6 +102,12 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(doc, indent=2))
+    if args.write_airframe:
+        from companiond.diagnose.terms import airframe_document
+
+        Path(args.write_airframe).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.write_airframe).write_text(airframe_document(diagnosis, Path(args.recording).name))
+        progress(f"airframe with the model terms: {args.write_airframe}")
     if args.report:
         from companiond.diagnose.figures import write_report  # matplotlib: only for --report
 

@@ -30,6 +30,9 @@ def run(args: argparse.Namespace) -> int:
         ident = identify_recording(args.recording, template)
     except RecordingUnusable as exc:
         raise UsageError(str(exc).splitlines()[0]) from None
+    worse = ident.worse_than_template()
+    if worse is not None:
+        raise UsageError(worse)
     how = "equation error + output error" if ident.method.get("output_error") == "accepted" \
         else "equation error"
     header = (f"Identified by companiond identify from {Path(args.recording).name} "

@@ -11,7 +11,8 @@ results the next stage reads and no stage revising another's verdicts:
       screen           screen.screen               -> every catalog effect, linearised
       fit + select     select.decide_step          -> the best fitted, weighed by the rule
       check            checks.run_checks           -> (inside the step, before it enters)
-    structure          structural.structural       -> what the catalog leaves, same rule
+    model terms        terms.model_terms           -> terms the family lacks, same rule
+    structure          structural.structural       -> what the catalog and the terms leave
     report             report.*                    -> the document
 
 :func:`diagnose_flight` is that diagram. The decision rule (rule.py) is set by the
@@ -35,6 +36,7 @@ from companiond.diagnose.read import load_flight
 from companiond.diagnose.report import (
     SCHEMA,
     catalog_finding,
+    model_term_finding,
     rms_by_channel,
     round_sig,
     structural_finding,
@@ -45,6 +47,7 @@ from companiond.diagnose.rule import Rule
 from companiond.diagnose.screen import screen
 from companiond.diagnose.select import Decision, decide_step
 from companiond.diagnose.structural import structural
+from companiond.diagnose.terms import Terms, model_terms, reweigh, with_proposals
 from companiond.diagnose.turbulence import turbulence
 from companiond.identify.data import Flight
 from companiond.identify.fit import identify_flight
@@ -103,10 +106,11 @@ def _score(windows: Windows, model: Model) -> float:
 
 def _rule(catalog, windows: Windows, settings: Settings) -> Rule:
     """The hypotheses the search can try: every entry from the start, the vertical wind,
-    turbulence and the structure alternative; every entry and turbulence from every window
-    start the screening may choose."""
+    turbulence, the model-term search (its share split among its candidates, terms.py) and
+    the structure alternative; every entry and turbulence from every window start the
+    screening may choose."""
     onsets = max(windows.starts.size - 3, 1)
-    return Rule(settings.false_alarm, from_start=len(catalog) + 3, with_onset=(len(catalog) + 1) * onsets)
+    return Rule(settings.false_alarm, from_start=len(catalog) + 4, with_onset=(len(catalog) + 1) * onsets)
 
 
 def diagnose_flight(flight: Flight, airframe: Airframe, airframe_name: str, settings: Settings = Settings(),
@@ -138,29 +142,33 @@ def diagnose_flight(flight: Flight, airframe: Airframe, airframe_name: str, sett
         model = model.with_candidate(turb.candidate)
         costs.append(("turbulence", _cost(windows, model), _score(windows, model)))
 
-    decisions: list[Decision] = []
-    exclude: set[str] = set()
-    for step in range(settings.max_effects):
-        say(f"screening the catalog (step {step + 1})")
-        ctx = Context(windows, model, rule, ref_windows, ref_model)
-        result = decide_step(windows, catalog, model, screen(windows, catalog, model, exclude, rule), rule,
-                             ctx, say)
-        claimed = result.claimed
-        if claimed is None:
-            decisions += result.decisions
-            break
-        # the offsets stay profiled out of every fit: fitted into the model now they would take up
-        # what the next step is to explain
-        model = model.with_candidate(claimed.candidate)
-        decisions += result.decisions
-        exclude.add(claimed.candidate.entries[0].key)
-        costs.append((id(claimed), _cost(windows, model), _score(windows, model)))
+    after_turbulence, costs_before_catalog = model, list(costs)
+    model, decisions, costs = _catalog_steps(windows, catalog, model, rule, ref_windows, ref_model, settings,
+                                             costs, say)
 
-    say("structure: what the catalog leaves")
+    say("model terms: stepwise regression on what the catalog leaves")
+    terms = model_terms(windows, model, rule, say)
+    if terms.accepted:
+        # a catalog effect may have stood in for a term (a pitch damping for alpha-dot): the
+        # catalog is searched again with every proposal in the airframe, and each proposal
+        # weighed again against the others on that model
+        say("model terms claimed: the catalog searched again with the proposed terms")
+        with_terms = replace(windows, airframe=with_proposals(windows.airframe, terms))
+        ref_with = None if ref_windows is None else replace(ref_windows, airframe=with_terms.airframe)
+        model, decisions, costs = _catalog_steps(with_terms, catalog, after_turbulence, rule, ref_with,
+                                                 ref_model, settings, list(costs_before_catalog), say)
+        terms = reweigh(windows, model, terms, say)
+    term_costs = []
+    for claim in terms.accepted:  # the score with each accepted term, in the order accepted
+        windows = replace(windows, airframe=claim.applied(windows.airframe))
+        term_costs.append((claim, _cost(windows, model), _score(windows, model)))
+    if ref_windows is not None and terms.accepted:
+        ref_windows = replace(ref_windows, airframe=windows.airframe)
+    say("structure: what the catalog and the model terms leave")
     st = structural(windows, model, rule, ref_windows, ref_model)
     model = fit_nuisance(windows, model)  # the offsets with every claim in place, for the fit reported
     fit1, score1, raw1 = fit_metrics(windows, model.theta, model.slot_map)
-    findings = _findings(windows, model, turb, decisions, costs, st, fit1, score1, flight)
+    findings = _findings(windows, model, turb, decisions, costs, st, fit1, score1, flight, terms, term_costs)
     compat = sensor_check(flight, rule, catalog_findings=findings, progress=say)
     findings = ([f for f in findings if f["significant"]] + [f for f in compat.findings if f["significant"]]
                 + [f for f in findings if not f["significant"]]
@@ -195,10 +203,37 @@ def diagnose_flight(flight: Flight, airframe: Airframe, airframe_name: str, sett
             "residual_rms_after": rms_by_channel(windows, raw1),
         },
     }
+    doc["method"]["model_terms"] = {"candidates": terms.candidates, "skipped": terms.skipped,
+                                    "level_per_candidate": round_sig(terms.level),
+                                    "not_weighed": list(terms.screened)}
     return Diagnosis(doc, flight, windows, nominal, model)
 
 
-def _findings(windows, model, turb, decisions, costs, st, fit1, score1, flight) -> list[dict]:
+def _catalog_steps(windows: Windows, catalog, model: Model, rule: Rule, ref_windows, ref_model,
+                   settings: Settings, costs: list, say) -> tuple[Model, list[Decision], list]:
+    """The stepwise catalog search on top of ``model``: the model with the claims, every
+    decision, and ``costs`` with each claim's cost and score appended."""
+    decisions: list[Decision] = []
+    exclude: set[str] = set()
+    for step in range(settings.max_effects):
+        say(f"screening the catalog (step {step + 1})")
+        ctx = Context(windows, model, rule, ref_windows, ref_model)
+        result = decide_step(windows, catalog, model, screen(windows, catalog, model, exclude, rule), rule,
+                             ctx, say)
+        claimed = result.claimed
+        decisions += result.decisions
+        if claimed is None:
+            break
+        # the offsets stay profiled out of every fit: fitted into the model now they would take up
+        # what the next step is to explain
+        model = model.with_candidate(claimed.candidate)
+        exclude.add(claimed.candidate.entries[0].key)
+        costs.append((id(claimed), _cost(windows, model), _score(windows, model)))
+    return model, decisions, costs
+
+
+def _findings(windows, model, turb, decisions, costs, st, fit1, score1, flight, terms: Terms,
+              term_costs) -> list[dict]:
     """The document's findings: the claims in the order of how much of the mismatch each
     explains, then the candidates weighed and not claimed."""
     order: list[tuple[float, dict]] = []
@@ -220,6 +255,10 @@ def _findings(windows, model, turb, decisions, costs, st, fit1, score1, flight) 
             prev_cost, prev_score = c, s
         else:
             rest.append(catalog_finding(d, prev_score, prev_score))
+    for claim, c, s in term_costs:
+        order.append((prev_cost - c, model_term_finding(claim, prev_score, s)))
+        prev_cost, prev_score = c, s
+    rest += [model_term_finding(c, prev_score, prev_score) for c in terms.claims if not c.claimed]
     n = float(windows.starts.size * windows.n_steps * len(windows.channels))
     ratio = prev_cost / n
     r = windows.residuals(model.theta[None], onset_slot=model.slot_map)[0]

@@ -19,10 +19,12 @@ from companiond.diagnose.fit import Candidate
 from companiond.diagnose.locate import CHANNEL_NAMES
 from companiond.diagnose.select import Decision
 from companiond.diagnose.structural import Structural
+from companiond.diagnose.terms import TermClaim
 from companiond.diagnose.turbulence import Turbulence
 from companiond.identify.data import OUTPUT_CHANNELS
 
-__all__ = ["SCHEMA", "catalog_finding", "rms_by_channel", "round_sig", "sentence", "structural_finding",
+__all__ = ["SCHEMA", "catalog_finding", "model_term_finding", "rms_by_channel", "round_sig", "sentence",
+           "structural_finding",
            "summary_text", "turbulence_finding"]
 
 SCHEMA = "companiond.diagnose/1"
@@ -152,6 +154,37 @@ def turbulence_finding(turb: Turbulence, score_before: float, score_after: float
     return out
 
 
+def model_term_finding(claim: TermClaim, score_before: float, score_after: float) -> dict:
+    """The document entry of a weighed model term (terms.py): contracts/diagnose.md's
+    ``model_term`` with the term in the vocabulary of dynamics.md's extra terms."""
+    ee = claim.equation_error
+    if claim.term is not None:
+        params = {"regressors": claim.term.powers, "value": _r(float(claim.term.value))}
+        what = f"{claim.coefficient} += {float(claim.term.value):+.4g} * {claim.term.label}"
+        unc = {"value": _r(ee.get("sigma", float("nan"))), "gain": _r(claim.gain_sigma)}
+    else:
+        params = {"alpha_rad": [_r(a) for a in claim.table.alpha_rad],
+                  "values": [_r(v) for v in claim.table.values]}
+        what = (f"{claim.coefficient} += a table in alpha over {np.degrees(claim.table.alpha_rad[0]):.1f}.."
+                f"{np.degrees(claim.table.alpha_rad[-1]):.1f} deg")
+        unc = {"gain": _r(claim.gain_sigma)}
+    text = (f"A term the airframe lacks: {what}. The equation error on the reconstructed "
+            f"{claim.coefficient} leaves {ee['rms_before']:.3g} RMS with the model family alone and "
+            f"{ee['rms_after']:.3g} with the terms its stepwise regression chose; flown on the windows, "
+            f"the estimate scaled by {claim.gain:.2f} (+- {claim.gain_sigma:.2f}) lowers the cost "
+            f"{claim.cost_before:.4g} -> {claim.cost_after:.4g} (the value given is the equation "
+            "error's).")
+    if not claim.claimed:
+        text = (f"Not claimed: the test does not reject \"the term is negligible\" (p = "
+                f"{claim.test.p_value:.2g}, level {claim.test.level:.2g}). " + text)
+    return {"effect": "model_term", "target": claim.coefficient, "params": params, "t_start_s": None,
+            "significant": claim.claimed, "score_before": round(score_before, 4),
+            "score_after": round(score_after, 4), "explanation": text, "uncertainty": unc,
+            "family_change": {k: _r(v) for k, v in claim.family_change.items()},
+            "equation_error": {k: _r(v) for k, v in ee.items()},
+            "test": claim.test.document()}
+
+
 def structural_finding(st: Structural, residual_to_noise: float, worst: list[str], fit: dict,
                        regimes: list[str], score: float) -> dict:
     cand = st.candidate
@@ -159,8 +192,9 @@ def structural_finding(st: Structural, residual_to_noise: float, worst: list[str
     big = sorted(((abs(v["value"] / v["sigma"]) if v["sigma"] else 0.0, k) for k, v in incr.items()
                   if v["value"] is not None), reverse=True)[:3]
     chans = ", ".join(f"{CHANNEL_NAMES[c]} (R^2 {fit[c]['r2']:.2f})" for c in worst) or "several channels"
-    text = (f"Structural mismatch: after the catalog search the model still misses {chans}; the residual is "
-            f"{residual_to_noise:.0f}x the noise level" + (", " + "; ".join(regimes) if regimes else "")
+    text = (f"Structural mismatch: after the catalog search and the model terms the model still misses "
+            f"{chans}; the residual is {residual_to_noise:.0f}x the noise level"
+            + (", " + "; ".join(regimes) if regimes else "")
             + ". Increments of the airframe's own coefficients explain part of it ("
             + ", ".join(f"{k} {incr[k]['value']:+.3g} +- {incr[k]['sigma']:.2g}" for _z, k in big)
             + "): the airframe's coefficients do not describe this aircraft and need identifying "

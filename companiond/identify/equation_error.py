@@ -88,7 +88,8 @@ from companiond.model.dynamics import propeller_thrust_torque
 from companiond.model.servos import BOOK_SIGN, THROW_KEY
 
 __all__ = ["EQUATIONS", "FILTER_HZ", "axial_fit", "colored_covariance", "equation_error",
-           "equation_error_data", "reconstructed_state", "steady_wind_mask", "throw_asymmetry"]
+           "equation_error_data", "reconstructed_state", "steady_wind_mask", "throw_asymmetry",
+           "vocabulary_data"]
 
 #: Equation -> (coefficient, regressor) terms of the model (dynamics.md).
 EQUATIONS = {
@@ -256,6 +257,7 @@ def _ee_signals(flight: Flight, airframe: Airframe, wind_ned=None) -> dict:
             "abs_de": np.abs(d[:, 0]), "abs_da": np.abs(d[:, 1]), "abs_dr": np.abs(d[:, 2]),
             "alpha2": alpha**2, "beta_abs": np.abs(beta),
             "Fx": force[:, 0], "thr": np.clip(d[:, 3], 0.0, 1.0),
+            "D": -(np.cos(alpha) * f_ax + np.sin(alpha) * force[:, 2]), "T": T_p,
         }
         for k in ("alpha", "beta", "de", "da", "dr", "abs_de", "abs_da", "abs_dr", "alpha2", "beta_abs"):
             raw[f"qS_{k}"] = raw["qS"] * raw[k]
@@ -291,6 +293,11 @@ def _ee_signals(flight: Flight, airframe: Airframe, wind_ned=None) -> dict:
         out_nd.setdefault("_C_n", []).append(target["C_n"][inner] / (qS_f * G.b))
         out_nd.setdefault("_C_Y", []).append(target["C_Y"][inner] / qS_f)
         out_nd.setdefault("_C_L", []).append(target["C_L"][inner] / qS_f)
+        out_nd.setdefault("_C_D", []).append(filt["D"][inner] / qS_f)
+        out_nd.setdefault("t_c", []).append(filt["T"][inner] / qS_f)
+        # c alpha' / 2 Va from the filtered alpha (the filter commutes with d/dt)
+        out_nd.setdefault("alpha_dot_hat", []).append(
+            (G.c * _derivative(filt["alpha"], dt) / (2.0 * np.maximum(filt["Va"], 1.0)))[inner])
     cat = lambda v: np.concatenate(v) if v else np.zeros(0)  # noqa: E731
     return {"target": {k: cat(v) for k, v in out_t.items()},
             "X": {e: {r: cat(v) for r, v in regs.items()} for e, regs in out_x.items()},
@@ -417,6 +424,29 @@ def equation_error_data(flight: Flight, airframe: Airframe, wind_ned=None) -> di
     for eq in EQUATIONS:
         out[eq] = nd[f"_{eq}"]
     return out
+
+
+#: The extra terms' vocabulary (model.airframe.REGRESSORS) -> the reconstruction's names.
+_VOCABULARY = {"alpha": "alpha", "beta": "beta", "p_hat": "ph", "q_hat": "qh", "r_hat": "rh",
+               "alpha_dot_hat": "alpha_dot_hat", "delta_a": "da", "delta_e": "de", "delta_r": "dr",
+               "delta_t": "thr", "t_c": "t_c"}
+
+
+def vocabulary_data(flight: Flight, airframe: Airframe, wind_ned=None) -> dict:
+    """The six coefficients the recording shows and the extra terms' whole regressor
+    vocabulary (contracts/dynamics.md, "Extra terms") at the same airborne samples.
+
+    Returns ``{"targets": {C_L, C_D, C_Y, C_ell, C_m, C_n: (N,)}, "regressors": {name: (N,)},
+    "segments": [lengths of the contiguous runs], "t": (N,)}``; the same consistently
+    filtered signals as :func:`equation_error_data` (``C_D`` from the axial and normal
+    specific force less the airframe's thrust, ``t_c`` the filtered thrust over the filtered
+    ``qbar S``, ``alpha_dot_hat`` from the derivative of the filtered alpha).
+    """
+    s = _ee_signals(flight, airframe, wind_ned)
+    nd = s["nd"]
+    targets = {eq: nd.get(f"_{eq}", np.zeros(0)) for eq in ("C_L", "C_D", "C_Y", "C_ell", "C_m", "C_n")}
+    regressors = {name: nd.get(key, np.zeros(0)) for name, key in _VOCABULARY.items()}
+    return {"targets": targets, "regressors": regressors, "segments": list(s["segments"]), "t": nd["t"]}
 
 
 def _autocov(e: np.ndarray, lengths: list[int], max_lag: int) -> np.ndarray:

@@ -67,6 +67,7 @@ def identify_flight(flight: Flight, template: Airframe, source: str = "",
     ------
     RecordingUnusable : too few airborne samples with accelerations.
     """
+    template_in = template
     steady, excluded_s = steady_wind_mask(flight)
     if excluded_s > 0.0:
         flight = dataclasses.replace(flight, airborne=flight.airborne & steady)
@@ -128,13 +129,18 @@ def identify_flight(flight: Flight, template: Airframe, source: str = "",
         ax_vals = {}
     method.update(ax_info)
     if ax_vals:
+        # a term the axial force does not determine keeps the template's value: an estimate
+        # whose uncertainty exceeds MAX_REL_SIGMA of it is not written
+        resolved = {k: v for k, v in ax_vals.items()
+                    if np.isfinite(ax_sig[k]) and ax_sig[k] <= MAX_REL_SIGMA * max(abs(v), 1e-3)}
+        for k, v in ax_vals.items():
+            if k not in resolved:
+                held[k] = (f"not resolved by the flight: {v:+.4g} +- {ax_sig[k]:.2g} (axial-force "
+                           "equation); the template's value is kept")
+        ax_vals = resolved
         airframe = apply_changes(airframe, ax_vals)
         for k, v in ax_vals.items():
-            if np.isfinite(ax_sig[k]) and ax_sig[k] <= MAX_REL_SIGMA * max(abs(v), 1e-3):
-                values[k], sigma[k] = v, ax_sig[k]
-            else:
-                held[k] = (f"not resolved by the flight: {v:+.4g} +- {ax_sig[k]:.2g} (axial-force "
-                           "equation); the fitted value is written, weakly determined")
+            values[k], sigma[k] = v, ax_sig[k]
     if refine and values:
         airframe, values, sigma, info = refine_by_output_error(
             flight, template, airframe, values, sigma, held, axial=bool(ax_vals),
@@ -156,4 +162,9 @@ def identify_flight(flight: Flight, template: Airframe, source: str = "",
         held.pop(k, None)
     for surface, (a, sd, _) in asym.items():
         values[f"servos.{surface}.asymmetry"], sigma[f"servos.{surface}.asymmetry"] = a, sd
+    try:  # the identified airframe's own fit against the template's, on the same windows
+        method["template_window_cost"] = round(window_cost(flight, template_in), 4)
+        method["identified_window_cost"] = round(window_cost(flight, airframe), 4)
+    except RecordingUnusable:  # no window to compare on
+        pass
     return Identified(airframe, values, sigma, r2, n, source or Path(flight.path).name, held, method)

@@ -292,12 +292,17 @@ def refine_by_output_error(flight: Flight, template: Airframe, airframe: Airfram
         info["output_error"] = "not accepted (no improvement over equation error)"
         return airframe, values, sigma, info
     ok, weak, wrong = classify(x_best, f0, Jm, shape, fidx)
-    # A term of the wrong physical sign goes back to the template's value, fixed, and the rest
-    # is refitted without it. Terms the flight does not resolve keep their jointly fitted
-    # value, flagged: with a template of another mass or size the coefficients that fit are
-    # legitimately far from the template's (the SITL plane weighs 2 kg, the Aerosonde
-    # template 11 kg: its thrust scale comes out at ~5, its side force derivative at ~-13).
-    far = set(wrong)
+    # A term of the wrong physical sign, or one the flight does not resolve (its coloured-
+    # residual sigma above MAX_REL_SIGMA of its value), goes back to the template's value,
+    # fixed, and the rest is refitted without it: an undetermined coefficient is never written
+    # as an estimate (with a template of another mass or size the refit moves the resolved
+    # terms to take up what the held ones cannot).
+    def held_weak(j, v, sd):
+        f = rel_base.get(names[j], 1.0)  # synthetic gains: relative to the template's propeller
+        return (f"not resolved by the flight: {v * f:+.4g} +- {sd * f:.2g} (template {x_t[j]:+.4g}); "
+                "the template's value is kept")
+
+    far = {**wrong, **{j: held_weak(j, v, sd) for j, (v, sd) in weak.items()}}
     if far:
         free2 = free.copy()
         x2 = x_best.copy()
@@ -307,21 +312,12 @@ def refine_by_output_error(flight: Flight, template: Airframe, airframe: Airfram
         x_best, f0, Jm, shape, _, fidx = run(free2, x2, max(4, nfev // 2))
         info["output_error_cost_after"] = round(float(f0 @ f0) / f0.size, 2)
         ok, weak2, wrong2 = classify(x_best, f0, Jm, shape, fidx)
-        for j in far:
-            held[names[j]] = wrong[j]
-        weak, wrong = weak2, wrong2
-        for j, why in wrong.items():  # a second wrong sign: template value, no third pass
+        for j, why in far.items():
+            held[names[j]] = why
+        # a second wrong sign or unresolved term: template value, no third pass
+        for j, why in {**wrong2, **{j: held_weak(j, v, sd) for j, (v, sd) in weak2.items()}}.items():
             x_best[j] = x_t[j]
             held[names[j]] = why
-    else:
-        for j, why in wrong.items():
-            x_best[j] = x_t[j]
-            held[names[j]] = why
-    for j, (v, sd) in weak.items():
-        f = rel_base.get(names[j], 1.0)  # synthetic gains: relative to the template's propeller
-        v, sd = v * f, sd * f
-        held[names[j]] = (f"not resolved by the flight: {v:+.4g} +- {sd:.2g} (template {x_t[j]:+.4g}); "
-                          "the jointly fitted value is written, weakly determined")
     new_vals = {names[j]: v for j, (v, _) in ok.items()}
     new_sig = {names[j]: sd for j, (_, sd) in ok.items()}
     for k in new_vals:

@@ -33,6 +33,16 @@ class Identified:
     held: dict[str, str] = field(default_factory=dict)
     method: dict = field(default_factory=dict)
 
+    def worse_than_template(self) -> str | None:
+        """One line saying the identified airframe fits its own data worse than the template
+        (diagnose's windowed cost, the same windows and wind for both); None when it does not."""
+        before = self.method.get("template_window_cost")
+        after = self.method.get("identified_window_cost")
+        if before is None or after is None or not after > before:
+            return None
+        return (f"the identified airframe fits {self.source} worse than the template ({after:.4g} vs "
+                f"{before:.4g} x the noise on the same windows): not written")
+
     def comments(self) -> dict[str, str]:
         out = {}
         how = "equation + output error" if self.method.get("output_error") == "accepted" else \
