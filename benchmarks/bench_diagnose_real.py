@@ -41,6 +41,7 @@ import argparse
 import csv
 import json
 import math
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -95,7 +96,10 @@ def diagnose(rec: str | Path, out_json: Path, airframe: str | Path | None = None
 
 
 def concat_csv(names: list[str], path: Path, gap_s: float = 5.0) -> Path:
-    """Write the manoeuvre CSVs one after the other, shifted in time with ``gap_s`` between."""
+    """Write the manoeuvre CSVs one after the other, shifted in time with ``gap_s`` between,
+    with the surface calibration ``PWM2degree_v4.csv`` beside them: the reader maps the AETR
+    servo units to deflections through the calibration it finds next to a CSV (hal/formats/
+    csv.py), so a copy elsewhere without it would fly raw units as if linear."""
     rows_out: list[dict] = []
     header: list[str] | None = None
     t_next = 0.0
@@ -116,6 +120,9 @@ def concat_csv(names: list[str], path: Path, gap_s: float = 5.0) -> Path:
         writer = csv.DictWriter(fh, fieldnames=header)
         writer.writeheader()
         writer.writerows(rows_out)
+    calibration = UAVART.parent / "PWM2degree_v4.csv"
+    if calibration.is_file() and not (path.parent / calibration.name).exists():
+        shutil.copy(calibration, path.parent / calibration.name)
     return path
 
 

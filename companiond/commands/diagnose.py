@@ -103,7 +103,7 @@ def run(args: argparse.Namespace) -> int:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(doc, indent=2))
     if args.write_airframe:
-        from companiond.diagnose.terms import airframe_document
+        from companiond.diagnose.terms import airframe_document  # only for --write-airframe
 
         Path(args.write_airframe).parent.mkdir(parents=True, exist_ok=True)
         Path(args.write_airframe).write_text(airframe_document(diagnosis, Path(args.recording).name))

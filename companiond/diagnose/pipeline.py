@@ -21,6 +21,7 @@ per-recording false-alarm probability of :class:`Settings`.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -147,6 +148,7 @@ def diagnose_flight(flight: Flight, airframe: Airframe, airframe_name: str, sett
                                              costs, say)
 
     say("model terms: stepwise regression on what the catalog leaves")
+    t_terms = time.perf_counter()
     terms = model_terms(windows, model, rule, say)
     if terms.accepted:
         # a catalog effect may have stood in for a term (a pitch damping for alpha-dot): the
@@ -158,6 +160,7 @@ def diagnose_flight(flight: Flight, airframe: Airframe, airframe_name: str, sett
         model, decisions, costs = _catalog_steps(with_terms, catalog, after_turbulence, rule, ref_with,
                                                  ref_model, settings, list(costs_before_catalog), say)
         terms = reweigh(windows, model, terms, say)
+    t_terms = time.perf_counter() - t_terms
     term_costs = []
     for claim in terms.accepted:  # the score with each accepted term, in the order accepted
         windows = replace(windows, airframe=claim.applied(windows.airframe))
@@ -205,7 +208,7 @@ def diagnose_flight(flight: Flight, airframe: Airframe, airframe_name: str, sett
     }
     doc["method"]["model_terms"] = {"candidates": terms.candidates, "skipped": terms.skipped,
                                     "level_per_candidate": round_sig(terms.level),
-                                    "not_weighed": list(terms.screened)}
+                                    "not_weighed": list(terms.screened), "seconds": round(t_terms, 1)}
     return Diagnosis(doc, flight, windows, nominal, model)
 
 

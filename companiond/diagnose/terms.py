@@ -297,9 +297,27 @@ def _scaled(airframe: Airframe, prop: _Proposal, gain: float) -> Airframe:
     return _apply(airframe, term, table, {k: gain * d for k, d in prop.family_change.items()})
 
 
-def _weigh(windows: Windows, model: Model, prop: _Proposal, level: float) -> tuple[TermClaim, Windows]:
-    """Fit the proposal's gain on the windows (Gauss-Newton, the sensor offsets profiled out)
-    and weigh it by the rule; the claim and the windows flown with it at the fitted gain."""
+def _offsets_basis(windows: Windows, model: Model) -> tuple[np.ndarray, np.ndarray]:
+    """The model's weighted residual ``(W, L)`` on the windows and an orthonormal basis of the
+    sensor offsets' directions (their Jacobian at the model, fit.py's variable projection)."""
+    theta = model.theta
+    rows = [theta]
+    for c in SENSOR_BIAS_COLUMNS:
+        th = theta.copy()
+        th[param_index(c)] += _NUISANCE_STEP
+        rows.append(th)
+    r = windows.residuals(np.array(rows), onset_slot=model.slot_map)
+    r0 = r[0].reshape(r.shape[1], -1)
+    Jn = np.stack([(r[1 + i].ravel() - r0.ravel()) / _NUISANCE_STEP for i in range(len(SENSOR_BIAS_COLUMNS))],
+                  axis=1)
+    return r0, np.linalg.qr(Jn)[0]
+
+
+def _weigh(windows: Windows, model: Model, prop: _Proposal, level: float, basis=None
+           ) -> tuple[TermClaim, Windows]:
+    """Fit the proposal's gain on the windows (secant steps, the sensor offsets profiled out)
+    and weigh it by the rule; the claim and the windows flown with it (``basis``: the
+    model's :func:`_offsets_basis` on these windows, when already known)."""
     slots = model.slot_map
     theta = model.theta
 
@@ -307,22 +325,14 @@ def _weigh(windows: Windows, model: Model, prop: _Proposal, level: float) -> tup
         w = dataclasses.replace(windows, airframe=_scaled(windows.airframe, prop, g))
         return w.residuals(theta[None], onset_slot=slots)[0], w
 
-    rows = [theta]
-    for c in SENSOR_BIAS_COLUMNS:
-        th = theta.copy()
-        th[param_index(c)] += _NUISANCE_STEP
-        rows.append(th)
-    r = windows.residuals(np.array(rows), onset_slot=slots)
-    r0 = r[0].ravel()
-    Jn = np.stack([(r[1 + i].ravel() - r0) / _NUISANCE_STEP for i in range(len(SENSOR_BIAS_COLUMNS))], axis=1)
-    Q, _ = np.linalg.qr(Jn)
+    r0, Q = _offsets_basis(windows, model) if basis is None else basis
 
     def project(v):
         return v - Q @ (Q.T @ v)
 
-    f0 = project(r0)
+    f0 = project(r0.ravel())
     cost_before = float(f0 @ f0)
-    W = r[0].shape[0]
+    W = r0.shape[0]
     follows = follows_of(windows.flight, windows.starts)
 
     def verdict(g, f, J):
@@ -418,12 +428,14 @@ def model_terms(windows: Windows, model: Model, rule: Rule, progress=None) -> Te
         else:
             weighed.append(prop)
     claims = []
+    basis = _offsets_basis(windows, model) if weighed else None
     for prop in weighed[:MAX_PROPOSALS]:
         say(f"model term: {prop.coefficient} {prop.term.label if prop.term is not None else 'table(alpha)'}")
-        claim, with_it = _weigh(windows, model, prop, level)
+        claim, with_it = _weigh(windows, model, prop, level, basis)
         claims.append(claim)
         if claim.claimed:
             windows = with_it
+            basis = _offsets_basis(windows, model)
     return Terms(tuple(claims), windows, n_cand, level, searches, screened=tuple(screened),
                  proposals=tuple(weighed[:MAX_PROPOSALS]))
 
