@@ -91,13 +91,17 @@ def r2(res: dict, ch: str) -> str:
 # --- JSBSim ---------------------------------------------------------------------------------
 
 #: What each regressor of the vocabulary stands for among a JSBSim aircraft's properties.
-_JSBSIM_NAMES = {"alpha_dot_hat": ("adot",), "t_c": ("prop", "wash", "thrust"), "delta_t": ("prop", "thrust"),
-                 "q_hat": ("pitch-rate", "qb", "/q"), "alpha": ("alpha",), "beta": ("beta",),
-                 "delta_e": ("elevator", "de"), "delta_a": ("aileron", "da"), "delta_r": ("rudder", "dr")}
+_JSBSIM_NAMES = {"alpha_dot_hat": ("alphadot",),
+                 "t_c": ("qbar-induced", "propulsion", "thrust"),
+                 "delta_t": ("qbar-induced", "propulsion", "thrust", "throttle"),
+                 "q_hat": ("q-aero",), "p_hat": ("p-aero",),
+                 "r_hat": ("r-aero",), "alpha": ("aero/alpha",), "beta": ("aero/beta",),
+                 "delta_e": ("elevator",), "delta_a": ("aileron",), "delta_r": ("rudder",)}
 
 
 def jsbsim_functions(aircraft: str = "c172p") -> dict[str, list[tuple[str, str]]]:
-    """Axis -> ``(function name, its description)`` of JSBSim's own aerodynamics."""
+    """Axis -> ``(function name, the properties it reads)`` of JSBSim's own aerodynamics
+    (``aero/function/qbar-induced-psf`` is the propeller's slipstream over the tail)."""
     import jsbsim  # the optional extra: only this table needs it
 
     root = Path(jsbsim.get_default_root_dir()) / "aircraft" / aircraft / f"{aircraft}.xml"
@@ -105,9 +109,8 @@ def jsbsim_functions(aircraft: str = "c172p") -> dict[str, list[tuple[str, str]]
     out: dict[str, list[tuple[str, str]]] = {}
     for axis in tree.getroot().iter("axis"):
         for fn in axis.findall("function"):
-            desc = (fn.findtext("description") or "").strip()
-            props = " ".join(p.text or "" for p in fn.iter("property"))
-            out.setdefault(axis.get("name"), []).append((fn.get("name"), f"{desc} [{props}]"))
+            props = " ".join(p.text or "" for tag in ("property", "independentVar") for p in fn.iter(tag))
+            out.setdefault(axis.get("name"), []).append((fn.get("name"), props.lower()))
     return out
 
 
@@ -157,7 +160,7 @@ def run_jsbsim() -> None:
         def names_all(text: str, regs=regs) -> bool:
             return bool(regs) and all(any(k in text.lower() for k in _JSBSIM_NAMES.get(r, ())) for r in regs)
 
-        match = [name for fns in functions.values() for name, desc in fns if names_all(name + desc)]
+        match = [name.split("/")[-1] for fns in functions.values() for name, props in fns if names_all(props)]
         print(f"    {f['target']} {'*'.join(regs) or 'table(alpha)'} stands for: {', '.join(match) or '?'}")
 
 

@@ -162,9 +162,12 @@ def diagnose_flight(flight: Flight, airframe: Airframe, airframe_name: str, sett
         terms = reweigh(windows, model, terms, say)
     t_terms = time.perf_counter() - t_terms
     term_costs = []
-    for claim in terms.accepted:  # the score with each accepted term, in the order accepted
+    before = (_cost(windows, model), _score(windows, model)) if terms.accepted else None
+    for claim in terms.accepted:  # the final model without and with each term, in the order accepted
         windows = replace(windows, airframe=claim.applied(windows.airframe))
-        term_costs.append((claim, _cost(windows, model), _score(windows, model)))
+        after = (_cost(windows, model), _score(windows, model))
+        term_costs.append((claim, *before, *after))
+        before = after
     if ref_windows is not None and terms.accepted:
         ref_windows = replace(ref_windows, airframe=windows.airframe)
     say("structure: what the catalog and the model terms leave")
@@ -258,8 +261,8 @@ def _findings(windows, model, turb, decisions, costs, st, fit1, score1, flight, 
             prev_cost, prev_score = c, s
         else:
             rest.append(catalog_finding(d, prev_score, prev_score))
-    for claim, c, s in term_costs:
-        order.append((prev_cost - c, model_term_finding(claim, prev_score, s)))
+    for claim, c0, s0, c, s in term_costs:
+        order.append((c0 - c, model_term_finding(claim, s0, s)))
         prev_cost, prev_score = c, s
     rest += [model_term_finding(c, prev_score, prev_score) for c in terms.claims if not c.claimed]
     n = float(windows.starts.size * windows.n_steps * len(windows.channels))

@@ -420,8 +420,9 @@ def model_terms(windows: Windows, model: Model, rule: Rule, progress=None) -> Te
         label = f"{prop.coefficient} {prop.term.label if prop.term is not None else 'table(alpha)'}"
         p_ee = float(stats.chi2.sf(prop.f_statistic, 1))
         if prop.negligible_gain >= 1.0:
-            screened.append(f"{label}: negligible in the equation error "
-                            f"({prop.equation_error.get('value', float('nan')):+.3g})")
+            value = prop.equation_error.get("value")
+            screened.append(f"{label}: negligible in the equation error"
+                            + (f" ({value:+.3g})" if value is not None else ""))
         elif p_ee >= level:
             screened.append(f"{label}: equation-error F {prop.f_statistic:.1f} (p {p_ee:.2g}) above "
                             "the level")
