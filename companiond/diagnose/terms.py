@@ -54,6 +54,7 @@ from companiond.identify.structure import (
     product_candidates,
 )
 from companiond.identify.windows import (
+    BATCH_AIRCRAFT,
     SENSOR_BIAS_COLUMNS,
     Windows,
     effects_of_params,
@@ -313,11 +314,38 @@ def _offsets_basis(windows: Windows, model: Model) -> tuple[np.ndarray, np.ndarr
     return r0, np.linalg.qr(Jn)[0]
 
 
-def _weigh(windows: Windows, model: Model, prop: _Proposal, level: float, basis=None
+def _at_estimates(windows: Windows, model: Model, props: list[_Proposal]) -> np.ndarray | None:
+    """``(C, W, n, m)`` the windows' residuals of the model with each of ``props`` at its
+    equation-error estimate, one proposal per candidate row, flown as one batch (each term's
+    value and each family change an array over the batch's aircraft, nonzero on its own row's
+    windows); None when the batch would not be flown as one (identify.windows.BATCH_AIRCRAFT)."""
+    C, W = len(props), windows.starts.size
+    if C * W > BATCH_AIRCRAFT:
+        return None
+    airframe = windows.airframe
+    terms, tables = list(airframe.extra_terms.terms), list(airframe.extra_terms.tables)
+    family: dict[str, np.ndarray] = {}
+    for c, prop in enumerate(props):
+        on = np.repeat(np.arange(C) == c, W).astype(float)  # (C * W,), candidate-major
+        if prop.term is not None:
+            terms.append(dataclasses.replace(prop.term, value=on * float(prop.term.value)))
+        else:
+            tables.append(AlphaTable(prop.coefficient, prop.table.alpha_rad,
+                                     on[:, None] * np.asarray(prop.table.values)[None, :]))
+        for k, d in prop.family_change.items():
+            family[k] = family.get(k, 0.0) + on * d
+    aero = dataclasses.replace(airframe.aero, **{k: getattr(airframe.aero, k) + d for k, d in family.items()})
+    batch = dataclasses.replace(windows, airframe=dataclasses.replace(
+        airframe, aero=aero, extra_terms=ExtraTerms(tuple(terms), tuple(tables))))
+    return batch.residuals(np.repeat(model.theta[None], C, axis=0), onset_slot=model.slot_map)
+
+
+def _weigh(windows: Windows, model: Model, prop: _Proposal, level: float, basis=None, r_estimate=None
            ) -> tuple[TermClaim, Windows]:
     """Fit the proposal's gain on the windows (secant steps, the sensor offsets profiled out)
     and weigh it by the rule; the claim and the windows flown with it (``basis``: the
-    model's :func:`_offsets_basis` on these windows, when already known)."""
+    model's :func:`_offsets_basis` on these windows, when already known; ``r_estimate``: the
+    residual with the proposal at its estimate, when already flown)."""
     slots = model.slot_map
     theta = model.theta
 
@@ -344,7 +372,8 @@ def _weigh(windows: Windows, model: Model, prop: _Proposal, level: float, basis=
     # gain on that line, and the rule's test there: a proposal the linearised test is far from
     # claiming is not flown again; one that it may claim is refined by secant steps on the
     # flown residuals and weighed at the best of them.
-    r1, w1 = resid(1.0)
+    w1 = dataclasses.replace(windows, airframe=_scaled(windows.airframe, prop, 1.0))
+    r1 = w1.residuals(theta[None], onset_slot=slots)[0] if r_estimate is None else r_estimate
     f1 = project(r1.ravel())
     J = f1 - f0
     jj = float(J @ J)
@@ -429,14 +458,20 @@ def model_terms(windows: Windows, model: Model, rule: Rule, progress=None) -> Te
         else:
             weighed.append(prop)
     claims = []
+    weighed = weighed[:MAX_PROPOSALS]
     basis = _offsets_basis(windows, model) if weighed else None
-    for prop in weighed[:MAX_PROPOSALS]:
+    # every proposal at its estimate in one batch (the proposals are weighed one after the
+    # other, each on top of those claimed: the batch holds until one is)
+    at_estimates = _at_estimates(windows, model, weighed) if weighed else None
+    for i, prop in enumerate(weighed):
         say(f"model term: {prop.coefficient} {prop.term.label if prop.term is not None else 'table(alpha)'}")
-        claim, with_it = _weigh(windows, model, prop, level, basis)
+        r_est = None if at_estimates is None else at_estimates[i]
+        claim, with_it = _weigh(windows, model, prop, level, basis, r_est)
         claims.append(claim)
         if claim.claimed:
             windows = with_it
             basis = _offsets_basis(windows, model)
+            at_estimates = None
     return Terms(tuple(claims), windows, n_cand, level, searches, screened=tuple(screened),
                  proposals=tuple(weighed[:MAX_PROPOSALS]))
 

@@ -162,9 +162,13 @@ def identify_flight(flight: Flight, template: Airframe, source: str = "",
         held.pop(k, None)
     for surface, (a, sd, _) in asym.items():
         values[f"servos.{surface}.asymmetry"], sigma[f"servos.{surface}.asymmetry"] = a, sd
-    try:  # the identified airframe's own fit against the template's, on the same windows
-        method["template_window_cost"] = round(window_cost(flight, template_in), 4)
-        method["identified_window_cost"] = round(window_cost(flight, airframe), 4)
-    except RecordingUnusable:  # no window to compare on
-        pass
+    if "identified_window_cost" not in method:
+        # no output error to compare them on its windows (with its wind and pitot gain): the
+        # identified airframe's own fit against the template's on diagnose's windows, in the
+        # data's wind
+        try:
+            method["template_window_cost"] = round(window_cost(flight, template_in), 4)
+            method["identified_window_cost"] = round(window_cost(flight, airframe), 4)
+        except RecordingUnusable:  # no window to compare on
+            pass
     return Identified(airframe, values, sigma, r2, n, source or Path(flight.path).name, held, method)

@@ -288,8 +288,12 @@ def refine_by_output_error(flight: Flight, template: Airframe, airframe: Airfram
     cost1 = float(f0 @ f0)
     info = {"output_error_start": info_start, "output_error_cost_before": round(cost0 / f0.size, 2),
             "output_error_cost_after": round(cost1 / f0.size, 2), "windows": int(problem.starts.size)}
+    # the written airframe's own fit against the template's on these windows (wind and pitot
+    # gain as the fit started): what the identification must not make worse
+    info["template_window_cost"] = round(c_tpl, 4)
     if not cost1 < 0.98 * cost0:
         info["output_error"] = "not accepted (no improvement over equation error)"
+        info["identified_window_cost"] = round(c_ee, 4)
         return airframe, values, sigma, info
     ok, weak, wrong = classify(x_best, f0, Jm, shape, fidx)
     # A term of the wrong physical sign, or one the flight does not resolve (its coloured-
@@ -323,6 +327,12 @@ def refine_by_output_error(flight: Flight, template: Airframe, airframe: Airfram
     for k in new_vals:
         held.pop(k, None)
     info["output_error"] = "accepted"
+    r_final = _oe_residuals(problem, airframe, names, x_best[None, :nc], x_best[None, nc:])[0]
+    # the template with the nuisances fitted with the identified airframe, or with those it
+    # started from, whichever fits it better: each airframe with nuisances of its own
+    r_template = _oe_residuals(problem, airframe, names, x_t[None], x_best[None, nc:])[0]
+    info["template_window_cost"] = round(min(float(np.mean(r_template**2)), c_tpl), 4)
+    info["identified_window_cost"] = round(float(np.mean(r_final**2)), 4)
     info["wind_ned"] = [round(float(v), 2) for v in x_best[nc:nc + 3]]
     if use_pitot:
         info["airspeed_sensor_gain"] = round(float(x_best[nc + 3]), 4)
