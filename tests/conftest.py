@@ -5,6 +5,13 @@
   test; skips, saying why, when the binary is absent. Tests using it carry ``@pytest.mark.sitl``.
 - Async hygiene: every test that runs an event loop through :func:`run_async` must leave
   no task behind; a leftover task fails the test (STYLE.md rule 28).
+- Parallel runs: the suite runs on every core through pytest-xdist (``--dist loadgroup``
+  in pyproject.toml). :func:`pytest_collection_modifyitems` puts the tests that share a
+  module- or class-scoped fixture in one group per module, so that one worker runs them
+  one after the other and the fixture (a fleet flown, a recording identified) is built
+  once, not once per worker; and it puts every real-SITL test in one group, so that two
+  firmware processes never fly at once on a 2-core machine (their waits are in vehicle
+  time, with wall-clock guards measured on one flight at a time).
 """
 
 from __future__ import annotations
@@ -28,6 +35,33 @@ def _find_shared() -> Path:
             return candidate
     raise FileNotFoundError("the shared/ folder (with data/) is neither beside the repository "
                             "nor named by COMPANIOND_SHARED_DIR")
+
+
+#: fixture scopes that outlive one test: their users must run on one worker, in a row
+SHARED_SCOPES = ("class", "module", "package")
+
+
+def xdist_group_of(item: pytest.Item) -> str | None:
+    """The xdist group ``item`` runs in (None: any worker, in any order): ``sitl`` for the
+    real-SITL tests, the test's file for a test using a fixture shared beyond one test."""
+    if item.get_closest_marker("sitl") is not None:
+        return "sitl"
+    # pytest's resolved fixture closure of the test (no public accessor)
+    info = getattr(item, "_fixtureinfo", None)
+    if info is None:
+        return None
+    for name in info.names_closure:
+        definitions = info.name2fixturedefs.get(name, ())
+        if definitions and definitions[-1].scope in SHARED_SCOPES:
+            return item.nodeid.split("::", 1)[0]
+    return None
+
+
+def pytest_collection_modifyitems(config, items) -> None:
+    for item in items:
+        group = xdist_group_of(item)
+        if group is not None:
+            item.add_marker(pytest.mark.xdist_group(group))
 
 
 @pytest.fixture(scope="session")
