@@ -12,7 +12,7 @@ fixture runs it the way its README says it must be run:
   ``5501 + 10 N`` (RC input, bound by SITL) and UDP ``9002 + 10 N`` (where it sends its
   servo frames with ``--model JSON``). An instance is taken when a lock file in the temp
   directory is locked by this process *and* every one of those ports can be bound, so two
-  pytest runs (or another engineer's SITL) never collide;
+  pytest runs, two xdist workers of one run (or another engineer's SITL) never collide;
 - **a speedup**: rates inside the firmware are in simulated time, so every wait here is
   in the vehicle's time (``time_boot_ms`` of what it sends), never the wall clock's;
 - **the parent-process rule**: the binary exits as soon as its parent exits. The test

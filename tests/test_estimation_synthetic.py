@@ -4,7 +4,7 @@ The aerosonde flies companiond.model.dynamics under a small pilot through turns 
 S-turns, in winds of 0-10 m/s, with and without turbulence (first-order Gauss-Markov gusts
 in body axes with the Dryden model's sigmas, B&M sec. 4.4: "light" 1.06/0.7 m/s,
 "moderate" 2.12/1.4 m/s). Sensors carry seeded noise, constant biases and 0.2 s of GPS
-latency. The errors are printed (``pytest -s``) and bounded here.
+latency. The errors are printed (``pytest -n 0 -s``) and bounded here.
 
 CI tests the steady winds of 8 m/s (the target case) and 10 m/s (with a 0.95
 pitot scale); calm and 5 m/s are flown in the same batch (so every case keeps the seeds
