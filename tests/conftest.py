@@ -11,7 +11,8 @@
   one after the other and the fixture (a fleet flown, a recording identified) is built
   once, not once per worker; and it puts every real-SITL test in one group, so that two
   firmware processes never fly at once on a 2-core machine (their waits are in vehicle
-  time, with wall-clock guards measured on one flight at a time).
+  time, with wall-clock guards measured on one flight at a time). Hypothesis runs without
+  its per-example deadline (the ``suite`` profile) for the same reason: no timing asserts.
 """
 
 from __future__ import annotations
@@ -21,8 +22,14 @@ import os
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
 
 REPO = Path(__file__).resolve().parents[1]
+
+# No per-example deadline for property tests: a wall-clock limit is a timing assertion, and
+# on a machine whose cores every worker shares an example can wait longer than 200 ms.
+settings.register_profile("suite", deadline=None)
+settings.load_profile("suite")
 
 
 def _find_shared() -> Path:
