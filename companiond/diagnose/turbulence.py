@@ -14,6 +14,9 @@ explains the windows, by the decision rule (rule.py):
   wind, the pitot's scale and offset are taken out by a local regression in sliding stretches
   of :data:`LOCAL_S` (on the heading's direction cosines, the kinematic airspeed and a
   constant), so a wind that changes part-way or a pitot that drifts is not taken for gusts;
+  the air velocity of every component is taken against the recording's own wind followed
+  over the same stretches (identify.wind.local_wind_ned), so that a wind switched on
+  part-way is left to the catalog's wind with an onset;
 - **along body y and z, from the side force and the lift** (the accelerometers against the
   airframe's own coefficients at the kinematic sideslip and angle of attack): ``beta_air -
   beta_kin = -v_g / Va``, ``alpha_air - alpha_kin = -w_g / Va``, their means taken out (a
@@ -56,7 +59,7 @@ from companiond.diagnose.rule import Rule, Test, wald
 from companiond.diagnose.select import with_onset_if_it_pays
 from companiond.identify.data import Flight
 from companiond.identify.equation_error import equation_error_data
-from companiond.identify.wind import steady_wind_ned
+from companiond.identify.wind import local_wind_ned, steady_wind_ned
 from companiond.identify.windows import Windows, first_order_lag
 from companiond.model.airframe import Airframe
 
@@ -163,24 +166,27 @@ def reconstruct_gusts(flight: Flight, airframe: Airframe) -> Gusts | None:
         return None
     dt = a.dt
     n = max(round(LOCAL_S / dt), 20)
-    wind = steady_wind_ned(flight)
+    # the recording's own wind followed over the stretches: a wind that changes part-way is
+    # the catalog's (a wind with an onset), not a gust
+    wind = local_wind_ned(flight, LOCAL_S)
     R = R_ned_b_from_euler(*a.euler.T)
-    v_air = np.einsum("kji,kj->ki", R, a.v_ned - wind[None, :])
-    u_kin = v_air[:, 0]
-    if a.airspeed_lag_s > 0.0:  # the pitot reports through its filter: compare like with like
-        u_kin = first_order_lag(u_kin, dt, a.airspeed_lag_s)
+    v_air = np.einsum("kji,kj->ki", R, a.v_ned - wind)
+    u_kin = _pitot_filtered(v_air[:, 0], a)
     Va_kin = np.linalg.norm(v_air, axis=1)
     ok = flight.airborne & np.isfinite(a.Va) & np.isfinite(u_kin)
     X = np.column_stack([R[:, 0, 0], R[:, 1, 0], Va_kin, np.ones(a.time_s.size)])  # x-axis direction in NED
     y = u_kin - np.nan_to_num(a.Va)
     gx = _local_residual(y, X, ok, n)
     gust = np.zeros((a.time_s.size, 3))
-    # the intensity from one regression over the whole flight: the local one also takes out
-    # the gusts slower than its stretches (the flown input needs that, the intensity not)
-    # (and without the kinematic airspeed, which moves with the gusts it would take out)
+    # the intensity from one regression over the whole flight on the steady wind: the local
+    # regression and the wind followed over the stretches also take out the gusts slower than
+    # them (the flown input needs that, the intensity not); and without the kinematic
+    # airspeed, which moves with the gusts it would take out
+    u_steady = _pitot_filtered(np.einsum("kji,kj->ki", R, a.v_ned - steady_wind_ned(flight)[None, :])[:, 0], a)
+    y_steady = u_steady - np.nan_to_num(a.Va)
     Xg = X[:, [0, 1, 3]]
-    coef, *_ = np.linalg.lstsq(Xg[ok], y[ok], rcond=None)
-    sig = {"u": _intensity(np.where(ok, y - Xg @ coef, np.nan), ok)}
+    coef, *_ = np.linalg.lstsq(Xg[ok], y_steady[ok], rcond=None)
+    sig = {"u": _intensity(np.where(ok, y_steady - Xg @ coef, np.nan), ok)}
     gust[:, 0] = np.nan_to_num(_low_pass(gx, dt))
     try:
         d = equation_error_data(flight, airframe, wind)
@@ -203,6 +209,11 @@ def reconstruct_gusts(flight: Flight, airframe: Airframe) -> Gusts | None:
             sig["vw"[j - 1]] = _intensity(g, np.isfinite(g))
             gust[:, j] = np.nan_to_num(g)  # already low-passed with the equation error's signals
     return Gusts(gust, sig.get("u"), sig.get("v"), sig.get("w"))
+
+
+def _pitot_filtered(u: np.ndarray, a) -> np.ndarray:
+    """``u`` as the pitot reports it: through the recording's own airspeed filter."""
+    return first_order_lag(u, a.dt, a.airspeed_lag_s) if a.airspeed_lag_s > 0.0 else u
 
 
 def _intensity(g: np.ndarray, ok: np.ndarray) -> float | None:

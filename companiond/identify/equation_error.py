@@ -227,7 +227,8 @@ def _ee_signals(flight: Flight, airframe: Airframe, wind_ned=None) -> dict:
         sl = slice(s0, s1)
         phi, th, psi = a.euler[sl].T
         R = R_ned_b_from_euler(phi, th, psi)
-        v_air_b = np.einsum("kji,kj->ki", R, a.v_ned[sl] - wind_ned[None, :])
+        wind_sl = wind_ned[sl] if wind_ned.ndim == 2 else wind_ned[None, :]  # a wind per sample, or one
+        v_air_b = np.einsum("kji,kj->ki", R, a.v_ned[sl] - wind_sl)
         if smooth:
             g_b = np.einsum("kji,j->ki", R, np.array([0.0, 0.0, airframe.environment.gravity]))
             v_air_b = _smooth_air_velocity(v_air_b, a.accel_b[sl], a.omega_b[sl], g_b, dt, r_var, q_var)
@@ -410,6 +411,8 @@ def equation_error_data(flight: Flight, airframe: Airframe, wind_ned=None) -> di
     Keys: the equations (``C_m C_ell C_n C_Y C_L``, measured coefficients) and the regressors
     (``1 alpha beta qh ph rh de da dr``), plus ``Va`` and ``t``. Each regressor is the filtered
     ``qbar S x`` over the filtered ``qbar S`` (so ``sum C_i x_i`` reproduces the coefficient).
+    ``wind_ned``: the air mass's velocity, ``(3,)`` for the whole flight or ``(K, 3)`` per
+    sample; default the recording's steady wind.
     """
     s = _ee_signals(flight, airframe, wind_ned)
     nd = s["nd"]
