@@ -10,12 +10,16 @@ the residual projected off their directions), and per window ``w`` the normal eq
 any run of windows: all of them (present from the start) or the windows from ``s`` on (it
 starts at window ``s``: a change point). Each is scored by the decision rule's statistic
 (rule.py) on the linearised fit, ``T^2 = g^T V^-1 g`` with the window-pooled score variance,
-and its p-value against its share of the false-alarm probability ranks it.
+and its p-value against its share of the false-alarm probability says whether the rule would
+claim it. The entries it would claim are ranked by the cost reduction they are expected to
+give (far beyond their level, p-values say how many windows saw an effect, not which one
+explains the recording: select.py weighs the fitted ones the same way), the others by
+p-value over level.
 
 One-parameter effects are also flown on a coarse grid over their plausible range, and the
-wind at the recording's own wind evidence (large effects are far outside the
-linearisation), on every second window; their cost reductions are scored with the flight's
-own ratio of cost reduction to statistic.
+wind at the recording's own wind evidence, over the whole flight and after the change point
+of that evidence (large effects are far outside the linearisation), on every second window;
+their cost reductions are scored with the flight's own ratio of cost reduction to statistic.
 
 Pure numpy/scipy; no I/O.
 """
@@ -31,7 +35,7 @@ from scipy import stats
 from companiond.diagnose.catalog import CatalogEntry
 from companiond.diagnose.fit import Model
 from companiond.diagnose.rule import Rule, score_variance
-from companiond.identify.wind import wind_evidence
+from companiond.identify.wind import wind_evidence, wind_series
 from companiond.identify.windows import SENSOR_BIAS_COLUMNS, Windows, param_index
 
 __all__ = ["GRID_POINTS", "Screened", "screen"]
@@ -57,6 +61,8 @@ class Screened:
     x0 : starting values for the fit (nominal plus the Gauss-Newton or grid step).
     x0_start : starting values of the from-the-start fit (the same when ``onset_index`` is None).
     p_start : the p-value from the start.
+    gain : the cost reduction the chosen hypothesis is expected to give (its quadratic model
+        at the step held to the plausible range, or the grid point's flown reduction).
     """
 
     entry: CatalogEntry
@@ -65,6 +71,7 @@ class Screened:
     x0: np.ndarray
     x0_start: np.ndarray
     p_start: float
+    gain: float = 0.0
 
     def ratio(self, rule: Rule) -> float:
         """p-value over its level: below 1 the linearised fit would be claimed."""
@@ -142,7 +149,14 @@ def screen(windows: Windows, catalog: tuple[CatalogEntry, ...], model: Model, ex
         if t2_raw > 0 and gain > 0:
             kappa.append(gain / t2_raw)
         x_nom = np.array([base[param_index(c)] for c in e.columns()])
-        best = (p_start / rule.level(False), p_start, None, x_nom + delta)
+        lo = np.array([q.plausible_lo for q in e.params])
+        hi = np.array([q.plausible_hi for q in e.params])
+
+        def held(d):  # a step held to the plausible range
+            return np.clip(x_nom + d, lo, hi) - x_nom
+
+        gain_start = _quadratic_gain(A, g, held(delta))
+        best = (p_start / rule.level(False), p_start, None, x_nom + delta, gain_start)
         if W >= 4:
             A_c = np.cumsum(A_w[::-1], axis=0)[::-1]
             g_c = np.cumsum(g_w[::-1], axis=0)[::-1]
@@ -151,10 +165,23 @@ def screen(windows: Windows, catalog: tuple[CatalogEntry, ...], model: Model, ex
                 ds = -np.linalg.solve(A_c[s] + reg * np.eye(p), g_c[s])
                 ps = _f_pvalue(_t2(A_c[s], K_c[s], ds, neg, reg), p, W_eff)
                 if ps / rule.level(True) < best[0]:
-                    best = (ps / rule.level(True), ps, s, x_nom + ds)
-        out.append(Screened(e, best[1], best[2], best[3], x_nom + delta, p_start))
-    return tuple(sorted(_grid(windows, out, model, slots, r0, W, kappa, rule),
-                        key=lambda s: s.ratio(rule)))
+                    best = (ps / rule.level(True), ps, s, x_nom + ds, _quadratic_gain(A_c[s], g_c[s], held(ds)))
+        out.append(Screened(e, best[1], best[2], best[3], x_nom + delta, p_start, best[4]))
+    return tuple(sorted(_grid(windows, out, model, slots, r0, W, kappa, rule), key=lambda s: _rank(s, rule)))
+
+
+def _rank(s: Screened, rule: Rule) -> tuple:
+    """The order in which the screened entries are fitted: those the rule would claim first,
+    the one expected to explain the most first (as select.py weighs the fitted ones: far
+    beyond their level, the p-values of effects say how many windows saw them, not which
+    explains the recording); then the others by p-value over level."""
+    claimable = s.ratio(rule) < 1.0
+    return (not claimable, -s.gain if claimable else s.ratio(rule))
+
+
+def _quadratic_gain(A: np.ndarray, g: np.ndarray, step: np.ndarray) -> float:
+    """Cost reduction of the quadratic model ``|r + J d|^2`` at the step ``d``."""
+    return float(-(2.0 * g @ step + step @ A @ step))
 
 
 def _grid(windows: Windows, screened: list[Screened], model: Model, slots, r0: np.ndarray, W: int,
@@ -175,10 +202,8 @@ def _grid(windows: Windows, screened: list[Screened], model: Model, slots, r0: n
             prm = s.entry.params[0]
             points = [np.array([v]) for v in np.linspace(prm.plausible_lo, prm.plausible_hi, GRID_POINTS)]
         elif s.entry.effect == "wind":
-            ev = wind_evidence(windows.flight)
-            if ev is not None:
-                points = [np.clip(ev.wind_ned[:2], [p.plausible_lo for p in s.entry.params],
-                                  [p.plausible_hi for p in s.entry.params])]
+            points = [np.clip(w, [p.plausible_lo for p in s.entry.params], [p.plausible_hi for p in s.entry.params])
+                      for w in _wind_points(windows)]
         x_base = np.array([base[param_index(c)] for c in cols])
         steps = np.array([p.step for p in s.entry.params])
         for x in points:
@@ -212,9 +237,42 @@ def _grid(windows: Windows, screened: list[Screened], model: Model, slots, r0: n
             onset = s_idx is not None
             if pv / rule.level(onset) < s.ratio(rule):
                 s = Screened(s.entry, pv, s_idx, x, s.x0_start if onset else x,
-                             s.p_start if onset else pv)
+                             s.p_start if onset else pv, gain)
         out[i] = s
     return out
+
+
+def _wind_points(windows: Windows) -> list[np.ndarray]:
+    """Horizontal winds the recording's own evidence (identify.wind) points at: over the
+    whole flight, and after the change point of the windows' own wind evidence (the split of
+    the per-window medians into two runs that leaves the least scatter), where a wind
+    changes part-way."""
+    flight = windows.flight
+    ev = wind_evidence(flight)
+    if ev is None:
+        return []
+    points = [np.asarray(ev.wind_ned[:2], float)]
+    series = wind_series(flight)
+    W = windows.starts.size
+    if series is None or W < 6:
+        return points
+    w = series[0][:, :2]
+    n = windows.n_steps
+    per = []
+    for s in windows.starts:
+        seg = w[s : s + n + 1]
+        seg = seg[np.all(np.isfinite(seg), axis=1) & flight.airborne[s : s + n + 1]]
+        per.append(np.median(seg, axis=0) if seg.size else np.full(2, np.nan))
+    per = np.array(per)
+    ok = np.all(np.isfinite(per), axis=1)
+    if np.count_nonzero(ok) < 6:
+        return points
+    v = per[ok]
+    sse = [float(np.sum((v[:j] - v[:j].mean(0)) ** 2) + np.sum((v[j:] - v[j:].mean(0)) ** 2))
+           for j in range(3, v.shape[0] - 2)]
+    j = 3 + int(np.argmin(sse))
+    points.append(np.median(v[j:], axis=0))
+    return points
 
 
 def _best_tail(d: np.ndarray, sub: np.ndarray) -> list[tuple[float, int]]:
