@@ -43,17 +43,19 @@ from companiond.diagnose.catalog import CatalogEntry, Param
 from companiond.diagnose.rule import WindowEvidence, window_covariance
 from companiond.identify.windows import (
     ONSET_COLUMNS,
+    OUTPUT_CHANNELS,
     SENSOR_BIAS_COLUMNS,
     Windows,
     follows_of,
     nominal_params,
     param_index,
+    simulate_windows,
     warmup_steps,
 )
 from companiond.model.airframe import Airframe
 
 __all__ = ["NUISANCE_BOUND", "Candidate", "Model", "fit_candidate", "fit_many", "fit_nuisance",
-           "lag_or_delay", "nominal_model", "onset_estimate", "refine_onset"]
+           "lag_or_delay", "nominal_model", "onset_estimate", "refine_onset", "specific_force_misfit"]
 
 #: Bounds of the sensor offsets [rad for the attitude, rad/s for the rates]: an EKF's attitude
 #: is off by a few mrad and its bias-corrected rates by a mrad/s or two; anything larger is
@@ -321,6 +323,50 @@ def fit_candidate(windows: Windows, model: Model, entries: tuple[CatalogEntry, .
                         follows=follows, negligible=np.array([q.negligible for q in params]))
     sigma = np.sqrt(np.maximum(np.diag(window_covariance(ev)), 0.0))
     return replace(cand, sigma=sigma, evidence=ev)
+
+
+# --- the accelerometers at the recorded states ------------------------------------------------
+
+#: The recorded states the accelerometers are compared at: every this many samples of every
+#: window (a force changes at the sample it acts; the samples between add only their noise).
+FORCE_STRIDE = 5
+_ACCEL_CHANNELS = ("ax", "ay", "az")
+
+
+def specific_force_misfit(windows: Windows, model: Model, cands: list[Candidate]) -> np.ndarray | None:
+    """``(len(cands),)`` how badly the model with each candidate predicts the accelerometers at
+    the recorded states, or None when the recording has no accelerometers.
+
+    At a recorded state the specific force is the model's forces over its mass, with no
+    integration in between: a mass, thrust or drag error, or a wind (through the angle of
+    attack and sideslip it changes), shows there at once, while a moment (a moment bias, a
+    surface offset) changes no force until it has turned the aircraft. The windows'
+    integrated outputs see both alike, the accelerometers tell them apart. Each axis's
+    residual has its own mean taken out (the accelerometer's bias), and the misfit is the
+    mean over the axes of the log of the residual sum of squares (a Gaussian likelihood per
+    axis with its own unknown variance)."""
+    a = windows.flight.arrays
+    if not np.any(np.isfinite(a.accel_b)) or not cands:
+        return None
+    starts = (windows.starts[:, None] + np.arange(0, windows.n_steps, FORCE_STRIDE)[None, :]).ravel()
+    rows, slot_maps = [], []
+    for c in cands:
+        m = model.with_candidate(c)
+        rows.append(m.theta)
+        slot_maps.append(m.slot_map)
+    ia = [OUTPUT_CHANNELS.index(c) for c in _ACCEL_CHANNELS]
+    out = np.empty(len(cands))
+    with np.errstate(all="ignore"):
+        for i, (row, slots) in enumerate(zip(rows, slot_maps, strict=True)):
+            pred, meas = simulate_windows(a, starts, 1, windows.airframe, row[None], windows.substeps,
+                                          with_accel=True, onset_slot=slots)
+            e = pred[0, :, 0][:, ia] - meas[0, :, 0][:, ia]
+            e = e[np.all(np.isfinite(e), axis=1)]
+            if e.shape[0] < 10:
+                return None
+            e = e - e.mean(axis=0)
+            out[i] = float(np.mean(np.log(np.maximum(np.sum(e**2, axis=0), 1e-300))))
+    return out
 
 
 # --- several in lockstep ---------------------------------------------------------------------

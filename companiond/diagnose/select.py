@@ -14,13 +14,22 @@ Pure numpy/scipy; no I/O.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 import numpy as np
 
 from companiond.diagnose.catalog import VERTICAL_WIND, CatalogEntry
 from companiond.diagnose.checks import Context, Outcome, Verdict, run_checks
-from companiond.diagnose.fit import Candidate, Model, fit_candidate, fit_many, lag_or_delay, refine_onset
+from companiond.diagnose.fit import (
+    Candidate,
+    Model,
+    fit_candidate,
+    fit_many,
+    lag_or_delay,
+    refine_onset,
+    specific_force_misfit,
+)
 from companiond.diagnose.rule import Rule, Test, wald
 from companiond.diagnose.screen import Screened
 from companiond.identify.windows import Windows
@@ -107,10 +116,11 @@ def decide_step(windows: Windows, catalog: tuple[CatalogEntry, ...], model: Mode
             late = refine_onset(windows, model, seed)
             cand = with_onset_if_it_pays(start, late, rule)
         cands.append(cand)
-    # the candidates the rule claims first, the one that explains the most (the lowest cost)
-    # first among them (SIDPAC's stepwise: the largest reduction enters); then the others
+    # the candidates the rule claims first, the one that explains the most first among them
+    # (SIDPAC's stepwise: the largest reduction enters); then the others
     tested = [(_test(c, rule), c) for c in cands]
-    weighed = sorted(tested, key=lambda tc: (not tc[0].rejects, tc[1].cost if tc[0].rejects
+    explained = _misfit(windows, model, [c for t, c in tested if t.rejects])
+    weighed = sorted(tested, key=lambda tc: (not tc[0].rejects, explained[id(tc[1])] if tc[0].rejects
                                              else tc[0].p_value / tc[0].level))
     decisions = []
     for test, cand in weighed:
@@ -126,6 +136,22 @@ def decide_step(windows: Windows, catalog: tuple[CatalogEntry, ...], model: Mode
         if decision.claimed:
             break
     return Step(tuple(decisions))
+
+
+def _misfit(windows: Windows, model: Model, cands: list[Candidate]) -> dict[int, float]:
+    """How much of the recording each candidate leaves unexplained, lowest first explains the
+    most: the log of the windows' cost plus the accelerometers' misfit at the recorded states
+    (fit.specific_force_misfit), two measurements with the windows as replicates, each a
+    Gaussian likelihood with its own unknown variance. The windows alone cannot tell a force
+    from a moment whose integrated responses agree (a mass change part-way, taken up by the
+    autopilot, against a pitch moment bias); the accelerometers see the force where it acts."""
+    out = {id(c): math.log(max(c.cost, 1e-300)) for c in cands}
+    if len(cands) > 1:
+        forces = specific_force_misfit(windows, model, cands)
+        if forces is not None:
+            for c, f in zip(cands, forces, strict=True):
+                out[id(c)] += float(f)
+    return out
 
 
 def _vertical_wind(windows: Windows, model: Model, horizontal: Decision, rule: Rule,
