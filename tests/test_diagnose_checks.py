@@ -47,7 +47,7 @@ DURATION_S = 40.0
 def recordings(tmp_path_factory) -> dict[str, Path]:
     """The recordings, flown once: name -> tlog."""
     tmp = tmp_path_factory.mktemp("checks")
-    stiff = dataclasses.replace(AF, aero=dataclasses.replace(AF.aero, C_m_alpha=0.6 * AF.aero.C_m_alpha))
+    stiff = dataclasses.replace(AF, aero=dataclasses.replace(AF.aero, C_m_alpha=0.7 * AF.aero.C_m_alpha))
     plan = {
         "healthy": (AF, [], {}),
         "delay_4ms": (AF, [E("sensor_delay", None, {"delay_s": 0.004})], {}),
@@ -57,7 +57,7 @@ def recordings(tmp_path_factory) -> dict[str, Path]:
         "wind_80s": (AF, [E("wind", None, {"wn": 4.0, "we": -3.0, "wd": 0.8})], {"duration_s": 80.0}),
         "pitch_bias_a": (AF, [E("moment_bias", "pitch", {"delta_C": 0.01})], {"seed": 1}),
         "pitch_bias_b": (AF, [E("moment_bias", "pitch", {"delta_C": 0.01})], {"seed": 2}),
-        "pitch_stiffer": (stiff, [], {}),
+        "pitch_stiffer": (stiff, [], {"duration_s": 120.0}),
         "updraft_open_loop": (AF, [E("wind", None, {"wn": 0.0, "we": 0.0, "wd": -1.0})],
                               {"open_loop": True, "open_loop_scale": 0.3}),
     }
@@ -152,13 +152,12 @@ def test_one_value_passes_one_physical_effect(recordings):
     assert check_one_value(real, ctx_r).verdict is Verdict.PASS
 
 
-@pytest.mark.xfail(strict=True, reason="known limit: on a 40 s flight the airspeed halves differ "
-                   "by 1-3 m/s, and the halves' values (0.06 / 0.039 +- 0.007) stay within the "
-                   "check's 25 % margin and its per-recording critical value")
 def test_one_value_refuses_a_stand_in_for_a_model_error(recordings):
-    """The plant's pitch stiffness is 0.6 of the airframe file's: a pitch moment bias fitted to
-    it takes one value at low airspeed (high alpha) and another at high airspeed."""
+    """The plant's pitch stiffness is 0.7 of the airframe file's: a pitch moment bias fitted to
+    it takes one value at low airspeed (high alpha) and another at high airspeed; a 120 s
+    flight with speed steps has its airspeed halves far enough apart to show it."""
     cand, ctx = _fit(recordings["pitch_stiffer"], "moment_bias", "pitch", [0.0])
+    assert not cand.beyond_bound
     out = check_one_value(cand, ctx)
     assert out.verdict is Verdict.REFUSE and "stands in for a model error" in out.reason
 

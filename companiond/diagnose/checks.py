@@ -5,8 +5,10 @@ evidence before it enters the model, by the checks of :data:`CHECKS` in their or
 first that refuses it decides, and the candidate never enters (nothing is fitted on top of a
 refused effect, so no later verdict depends on it). Each check says what it tests, why, and
 returns an :class:`Outcome` (its verdict and the sentence the document carries). Where a
-check is itself a test (a value that differs between two halves of the flight, a claim the
-healthy reference flight needs too) it is the decision rule's test at the rule's level.
+check is itself a test (a claim the healthy reference flight needs too) it is the decision
+rule's test at the rule's level; a check that refuses on a difference beyond doubt (a value
+that differs between two halves of the flight) refuses a real effect with at most the rule's
+per-recording probability (:func:`refusal_z`): a refusal only ever removes a claim.
 
 Pure numpy/scipy; no I/O.
 """
@@ -28,7 +30,7 @@ from companiond.identify.data import Flight
 from companiond.identify.wind import wind_evidence
 from companiond.identify.windows import Windows
 
-__all__ = ["AIRCRAFT_EFFECTS", "CHECKS", "Check", "Context", "Outcome", "Verdict", "run_checks"]
+__all__ = ["AIRCRAFT_EFFECTS", "CHECKS", "Check", "Context", "Outcome", "Verdict", "refusal_z", "run_checks"]
 
 #: Effects that describe the aircraft itself (its surfaces, servos, mass, aerodynamics,
 #: propulsion). Wind is the day's weather and the sensor effects the day's calibration.
@@ -185,11 +187,20 @@ def _critical_z(level: float) -> float:
     return float(stats.norm.isf(0.5 * level))
 
 
+def refusal_z(rule: Rule, tests: int) -> float:
+    """Critical value of a check that refuses when one of its ``tests`` differences is beyond
+    doubt. A refusal only removes a claim, so the check cannot raise the false-alarm
+    probability the rule holds the claims to; what it risks is refusing a real effect, and
+    that is held to the same probability per recording, shared over the check's tests."""
+    return _critical_z(rule.false_alarm / max(tests, 1))
+
+
 def check_one_value(cand: Candidate, ctx: Context) -> Outcome:
     """The candidate's value on each half of the windows (by airspeed, by throttle) agrees:
     refused when the halves differ by more than :data:`ONE_VALUE_MARGIN` of the effect's size,
-    beyond doubt (the rule's test of the difference against that margin)."""
-    z_crit = _critical_z(ctx.rule.level(False))
+    beyond doubt (:func:`refusal_z`: the test of the difference against that margin, at the
+    rule's probability of refusing a real effect, shared over the splits and parameters)."""
+    z_crit = refusal_z(ctx.rule, len(SPLITS) * len(cand.params))
     for name in SPLITS:
         split = half_fits(ctx.windows, ctx.model, cand, _split_signal(ctx.windows, name))
         if split is None:
@@ -299,8 +310,8 @@ CHECKS: tuple[Check, ...] = (
           "aircraft effect", "what the healthy flight needs too is a property of the airframe model "
           "(the identification did not capture it), not a change of this flight", check_reference),
     Check("one_value", "refitted on each half of the windows split by airspeed and by throttle, the "
-          "values agree within a quarter of the effect's size (the rule's test of their difference "
-          "against that margin)",
+          "values agree within a quarter of the effect's size (the test of their difference against "
+          "that margin, refusing a real effect with at most the rule's probability per recording)",
           "a physical effect has one value at every airspeed and throttle; a model error of the "
           "airframe changes with them, and a catalog effect fitted to it takes a different value "
           "in each regime", check_one_value),
