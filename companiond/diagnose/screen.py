@@ -151,11 +151,7 @@ def screen(windows: Windows, catalog: tuple[CatalogEntry, ...], model: Model, ex
         x_nom = np.array([base[param_index(c)] for c in e.columns()])
         lo = np.array([q.plausible_lo for q in e.params])
         hi = np.array([q.plausible_hi for q in e.params])
-
-        def held(d):  # a step held to the plausible range
-            return np.clip(x_nom + d, lo, hi) - x_nom
-
-        gain_start = _quadratic_gain(A, g, held(delta))
+        gain_start = _quadratic_gain(A, g, _held(delta, x_nom, lo, hi))
         best = (p_start / rule.level(False), p_start, None, x_nom + delta, gain_start)
         if W >= 4:
             A_c = np.cumsum(A_w[::-1], axis=0)[::-1]
@@ -165,7 +161,8 @@ def screen(windows: Windows, catalog: tuple[CatalogEntry, ...], model: Model, ex
                 ds = -np.linalg.solve(A_c[s] + reg * np.eye(p), g_c[s])
                 ps = _f_pvalue(_t2(A_c[s], K_c[s], ds, neg, reg), p, W_eff)
                 if ps / rule.level(True) < best[0]:
-                    best = (ps / rule.level(True), ps, s, x_nom + ds, _quadratic_gain(A_c[s], g_c[s], held(ds)))
+                    best = (ps / rule.level(True), ps, s, x_nom + ds,
+                            _quadratic_gain(A_c[s], g_c[s], _held(ds, x_nom, lo, hi)))
         out.append(Screened(e, best[1], best[2], best[3], x_nom + delta, p_start, best[4]))
     return tuple(sorted(_grid(windows, out, model, slots, r0, W, kappa, rule), key=lambda s: _rank(s, rule)))
 
@@ -177,6 +174,11 @@ def _rank(s: Screened, rule: Rule) -> tuple:
     explains the recording); then the others by p-value over level."""
     claimable = s.ratio(rule) < 1.0
     return (not claimable, -s.gain if claimable else s.ratio(rule))
+
+
+def _held(step: np.ndarray, x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """``step`` from ``x`` held to the plausible range ``[lo, hi]``."""
+    return np.clip(x + step, lo, hi) - x
 
 
 def _quadratic_gain(A: np.ndarray, g: np.ndarray, step: np.ndarray) -> float:
@@ -202,8 +204,9 @@ def _grid(windows: Windows, screened: list[Screened], model: Model, slots, r0: n
             prm = s.entry.params[0]
             points = [np.array([v]) for v in np.linspace(prm.plausible_lo, prm.plausible_hi, GRID_POINTS)]
         elif s.entry.effect == "wind":
-            points = [np.clip(w, [p.plausible_lo for p in s.entry.params], [p.plausible_hi for p in s.entry.params])
-                      for w in _wind_points(windows)]
+            lo = [p.plausible_lo for p in s.entry.params]
+            hi = [p.plausible_hi for p in s.entry.params]
+            points = [np.clip(w, lo, hi) for w in _wind_points(windows)]
         x_base = np.array([base[param_index(c)] for c in cols])
         steps = np.array([p.step for p in s.entry.params])
         for x in points:

@@ -182,7 +182,8 @@ def reconstruct_gusts(flight: Flight, airframe: Airframe) -> Gusts | None:
     # regression and the wind followed over the stretches also take out the gusts slower than
     # them (the flown input needs that, the intensity not); and without the kinematic
     # airspeed, which moves with the gusts it would take out
-    u_steady = _pitot_filtered(np.einsum("kji,kj->ki", R, a.v_ned - steady_wind_ned(flight)[None, :])[:, 0], a)
+    v_steady = np.einsum("kji,kj->ki", R, a.v_ned - steady_wind_ned(flight)[None, :])
+    u_steady = _pitot_filtered(v_steady[:, 0], a)
     y_steady = u_steady - np.nan_to_num(a.Va)
     Xg = X[:, [0, 1, 3]]
     coef, *_ = np.linalg.lstsq(Xg[ok], y_steady[ok], rcond=None)

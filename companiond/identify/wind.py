@@ -12,7 +12,8 @@ import numpy as np
 
 from companiond.identify.data import Flight
 
-__all__ = ["WindEvidence", "local_wind_ned", "steady_wind_ned", "wind_evidence", "wind_series", "wind_triangle"]
+__all__ = ["WindEvidence", "local_wind_ned", "steady_wind_ned", "wind_evidence", "wind_series",
+           "wind_triangle"]
 
 
 @dataclass(frozen=True, slots=True)
