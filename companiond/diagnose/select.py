@@ -1,13 +1,14 @@
 """Stage 5, select: which fitted candidates the decision rule claims, one step at a time.
 
 One step of the stepwise search (SIDPAC's): the screened catalog (screen.py) is fitted for
-its best few entries (fit.py), each from the start and, where the screening saw a change
-point, from an onset; the onset is kept when the rule supports it more (its p-value over
-the stricter onset level below the from-the-start one's over its level). Of the candidates
-the rule claims, the one that explains the most (the lowest cost) is weighed first; the
-first that the evidence checks pass (checks.py) enters the model. A claimed horizontal wind is
-then offered its vertical part, tested by the same rule and checks. Every candidate looked
-at is a :class:`Decision` with its test and its checks' outcomes.
+its best few entries and the one with the strongest statistic (fit.py), each from the start
+and, where the screening saw a change point, from an onset; the onset is kept when the rule
+supports it more (its p-value over the stricter onset level below the from-the-start one's
+over its level). Of the candidates the rule claims, the one that explains the most (the
+lowest windows' cost and accelerometer misfit together) is weighed first; the first that the
+evidence checks pass (checks.py) enters the model. A claimed horizontal wind is then offered
+its vertical part, tested by the same rule and checks. Every candidate looked at is a
+:class:`Decision` with its test and its checks' outcomes.
 
 Pure numpy/scipy; no I/O.
 """
@@ -36,7 +37,8 @@ from companiond.identify.windows import Windows
 
 __all__ = ["Decision", "Step", "decide_step", "t_squared", "with_onset_if_it_pays"]
 
-#: Screened candidates fitted per step.
+#: Screened candidates fitted per step (in the screening's order), and the one with the
+#: strongest statistic when they do not hold it.
 TOP_K = 3
 #: A screened candidate whose p-value is this many times its level is not worth a fit.
 _HOPELESS = 1e6
@@ -99,6 +101,11 @@ def decide_step(windows: Windows, catalog: tuple[CatalogEntry, ...], model: Mode
                 screened: tuple[Screened, ...], rule: Rule, ctx: Context, progress=None) -> Step:
     """Fit the best screened candidates and weigh them (module docstring)."""
     todo = [s for s in screened[:TOP_K] if s.ratio(rule) < _HOPELESS]
+    # and the strongest statistic, where the expected reductions rank it lower: both
+    # linearised measures are approximate for large effects, and the fit decides
+    strongest = min(screened, key=lambda s: s.ratio(rule), default=None)
+    if strongest is not None and strongest.ratio(rule) < 1.0 and all(s is not strongest for s in todo):
+        todo.append(strongest)
     if not todo:
         return Step(())
     if progress:
