@@ -1,33 +1,44 @@
 """Stage 5, select: which fitted candidates the decision rule claims, one step at a time.
 
 One step of the stepwise search (SIDPAC's): the screened catalog (screen.py) is fitted for
-its best few entries (fit.py), each from the start and, where the screening saw a change
-point, from an onset; the onset is kept when the rule supports it more (its p-value over
-the stricter onset level below the from-the-start one's over its level). Of the candidates
-the rule claims, the one that explains the most (the lowest cost) is weighed first; the
-first that the evidence checks pass (checks.py) enters the model. A claimed horizontal wind is
-then offered its vertical part, tested by the same rule and checks. Every candidate looked
-at is a :class:`Decision` with its test and its checks' outcomes.
+its best few entries and the one with the strongest statistic (fit.py), each from the start
+and, where the screening saw a change point, from an onset; the onset is kept when the rule
+supports it more (its p-value over the stricter onset level below the from-the-start one's
+over its level). Of the candidates the rule claims, the one that explains the most (the
+lowest windows' cost and accelerometer misfit together) is weighed first; the first that the
+evidence checks pass (checks.py) enters the model. A claimed horizontal wind is then offered
+its vertical part, tested by the same rule and checks. Every candidate looked at is a
+:class:`Decision` with its test and its checks' outcomes.
 
 Pure numpy/scipy; no I/O.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 import numpy as np
 
 from companiond.diagnose.catalog import VERTICAL_WIND, CatalogEntry
 from companiond.diagnose.checks import Context, Outcome, Verdict, run_checks
-from companiond.diagnose.fit import Candidate, Model, fit_candidate, fit_many, lag_or_delay, refine_onset
+from companiond.diagnose.fit import (
+    Candidate,
+    Model,
+    fit_candidate,
+    fit_many,
+    lag_or_delay,
+    refine_onset,
+    specific_force_misfit,
+)
 from companiond.diagnose.rule import Rule, Test, wald
 from companiond.diagnose.screen import Screened
 from companiond.identify.windows import Windows
 
 __all__ = ["Decision", "Step", "decide_step", "t_squared", "with_onset_if_it_pays"]
 
-#: Screened candidates fitted per step.
+#: Screened candidates fitted per step (in the screening's order), and the one with the
+#: strongest statistic when they do not hold it.
 TOP_K = 3
 #: A screened candidate whose p-value is this many times its level is not worth a fit.
 _HOPELESS = 1e6
@@ -90,6 +101,11 @@ def decide_step(windows: Windows, catalog: tuple[CatalogEntry, ...], model: Mode
                 screened: tuple[Screened, ...], rule: Rule, ctx: Context, progress=None) -> Step:
     """Fit the best screened candidates and weigh them (module docstring)."""
     todo = [s for s in screened[:TOP_K] if s.ratio(rule) < _HOPELESS]
+    # and the strongest statistic, where the expected reductions rank it lower: both
+    # linearised measures are approximate for large effects, and the fit decides
+    strongest = min(screened, key=lambda s: s.ratio(rule), default=None)
+    if strongest is not None and strongest.ratio(rule) < 1.0 and all(s is not strongest for s in todo):
+        todo.append(strongest)
     if not todo:
         return Step(())
     if progress:
@@ -107,10 +123,11 @@ def decide_step(windows: Windows, catalog: tuple[CatalogEntry, ...], model: Mode
             late = refine_onset(windows, model, seed)
             cand = with_onset_if_it_pays(start, late, rule)
         cands.append(cand)
-    # the candidates the rule claims first, the one that explains the most (the lowest cost)
-    # first among them (SIDPAC's stepwise: the largest reduction enters); then the others
+    # the candidates the rule claims first, the one that explains the most first among them
+    # (SIDPAC's stepwise: the largest reduction enters); then the others
     tested = [(_test(c, rule), c) for c in cands]
-    weighed = sorted(tested, key=lambda tc: (not tc[0].rejects, tc[1].cost if tc[0].rejects
+    explained = _misfit(windows, model, [c for t, c in tested if t.rejects])
+    weighed = sorted(tested, key=lambda tc: (not tc[0].rejects, explained[id(tc[1])] if tc[0].rejects
                                              else tc[0].p_value / tc[0].level))
     decisions = []
     for test, cand in weighed:
@@ -126,6 +143,22 @@ def decide_step(windows: Windows, catalog: tuple[CatalogEntry, ...], model: Mode
         if decision.claimed:
             break
     return Step(tuple(decisions))
+
+
+def _misfit(windows: Windows, model: Model, cands: list[Candidate]) -> dict[int, float]:
+    """How much of the recording each candidate leaves unexplained, lowest first explains the
+    most: the log of the windows' cost plus the accelerometers' misfit at the recorded states
+    (fit.specific_force_misfit), two measurements with the windows as replicates, each a
+    Gaussian likelihood with its own unknown variance. The windows alone cannot tell a force
+    from a moment whose integrated responses agree (a mass change part-way, taken up by the
+    autopilot, against a pitch moment bias); the accelerometers see the force where it acts."""
+    out = {id(c): math.log(max(c.cost, 1e-300)) for c in cands}
+    if len(cands) > 1:
+        forces = specific_force_misfit(windows, model, cands)
+        if forces is not None:
+            for c, f in zip(cands, forces, strict=True):
+                out[id(c)] += float(f)
+    return out
 
 
 def _vertical_wind(windows: Windows, model: Model, horizontal: Decision, rule: Rule,
