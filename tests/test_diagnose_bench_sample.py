@@ -47,8 +47,9 @@ SENSOR_BIAS = {"accelerometer": ("acc_bias", "bias_{}_m_s2", 0.05),
                "gyro": ("imu_gyro_bias", "bias_{}_rad_s", 0.001)}
 SETTINGS = Settings(max_windows=30)
 #: flights whose onset needs the default window count to be placed within 2 s (a change
-#: part-way is located between the windows around it: 30 windows over 268 s are 9 s apart)
-FULL_WINDOWS = {"b04"}
+#: part-way is located between the windows around it: 30 windows over 268 s are 9 s apart,
+#: over b13's 140 s 4.7 s apart; every window of them is 3 s)
+FULL_WINDOWS = {"b04", "b13"}
 
 
 def _matches(truth: dict, f: dict) -> bool:

@@ -160,7 +160,9 @@ def diagnose_flight(flight: Flight, airframe: Airframe, airframe_name: str, sett
         model, decisions, costs = _catalog_steps(with_terms, catalog, after_turbulence, rule, ref_with,
                                                  ref_model, settings, list(costs_before_catalog), say)
         terms = reweigh(windows, model, terms, say)
-    t_terms = time.perf_counter() - t_terms
+    # the stage's cost goes to the progress lines, not the document: a document depends
+    # only on the recording, the airframe and the settings (the fleet caches it by them)
+    say(f"model terms: {time.perf_counter() - t_terms:.1f} s")
     term_costs = []
     before = (_cost(windows, model), _score(windows, model)) if terms.accepted else None
     for claim in terms.accepted:  # the final model without and with each term, in the order accepted
@@ -211,7 +213,7 @@ def diagnose_flight(flight: Flight, airframe: Airframe, airframe_name: str, sett
     }
     doc["method"]["model_terms"] = {"candidates": terms.candidates, "skipped": terms.skipped,
                                     "level_per_candidate": round_sig(terms.level),
-                                    "not_weighed": list(terms.screened), "seconds": round(t_terms, 1)}
+                                    "not_weighed": list(terms.screened)}
     return Diagnosis(doc, flight, windows, nominal, model)
 
 
