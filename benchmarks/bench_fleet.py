@@ -1,6 +1,6 @@
 """Fleet diagnosis throughput and the generated fleet's trend detection.
 
-Flies the generated fleet (companiond.fleet.plan_fleet: by default 8 vehicles x 12 flights
+Flies the generated fleet (sim_bridge.fleet.plan_fleet: by default 8 vehicles x 12 flights
 of 20 s, six Aerosondes on the sim bridge and two Cessna 172s on the JSBSim plant; vehicle
 2's aileron loses 2 % a flight, vehicle 5 gains parasitic drag after its sixth flight),
 then diagnoses a sample of it serially (in this process), on a LocalCluster of 1 worker and
@@ -23,14 +23,9 @@ from pathlib import Path
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")  # one core per diagnosis, as the workers run it
 
-from companiond.fleet import (  # noqa: E402
-    diagnose_fleet,
-    fleet_report,
-    fly_fleet,
-    plan_fleet,
-    write_fleet_report,
-)
+from companiond.fleet import diagnose_fleet, fleet_report, write_fleet_report  # noqa: E402
 from companiond.fleet.report import summary_lines  # noqa: E402
+from sim_bridge.fleet import fly_fleet, plan_fleet  # noqa: E402
 
 
 def main() -> None:

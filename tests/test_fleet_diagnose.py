@@ -19,9 +19,10 @@ from pathlib import Path
 import pytest
 from free_port import free_port
 
-from companiond.fleet import diagnose_fleet, diagnose_one, expand_recordings, fly_fleet, plan_fleet
+from companiond.fleet import diagnose_fleet, diagnose_one, expand_recordings
 from companiond.fleet.run import recording_key
 from companiond.model.airframe import airframe_to_toml, load_airframe
+from sim_bridge.fleet import fly_fleet, plan_fleet
 
 pytest.importorskip("distributed")
 

@@ -56,8 +56,7 @@ ALLOWED: dict[str, frozenset[str]] = {
     "monitor": frozenset({"identify", "model", "core"}),
     "diagnose": frozenset({"identify", "model", "hal", "core"}),
     "sim_bridge": frozenset({"model", "hal", "core"}),
-    # fleet.generate flies a synthetic fleet's recordings on the sim bridge (demo, benchmark)
-    "fleet": frozenset({"diagnose", "identify", "sim_bridge", "model", "hal", "core", "package"}),
+    "fleet": frozenset({"diagnose", "identify", "model", "hal", "core", "package"}),
     "daemon": frozenset({"stack", "monitor", "estimation", "guidance", "control", "model",
                          "hal", "core", "package"}),
     "commands": frozenset(FLOORS),

@@ -8,11 +8,13 @@ Public surface:
   content hash, on a LocalCluster or a running scheduler), :class:`FleetResult`;
 - :func:`fleet_report` (results -> the ``companiond.fleet/1`` document with per-vehicle
   trends and the vehicles leaving the fleet's scatter), :func:`write_fleet_report`
-  (one HTML file with its plots inline, and the JSON);
-- :func:`plan_fleet` / :func:`fly_fleet` (a generated fleet of sim-bridge recordings).
+  (one HTML file with its plots inline, and the JSON).
+
+The generated fleet it is proved on (recordings flown by the sim bridge and the JSBSim
+plant) is :mod:`sim_bridge.fleet`: generating recordings drives the simulators, a floor
+this package does not import.
 """
 
-from companiond.fleet.generate import FleetFlight, fly_fleet, plan_fleet
 from companiond.fleet.report import FLEET_SCHEMA, fleet_report, write_fleet_report
 from companiond.fleet.run import (
     FleetResult,
@@ -24,14 +26,11 @@ from companiond.fleet.run import (
 
 __all__ = [
     "FLEET_SCHEMA",
-    "FleetFlight",
     "FleetResult",
     "RecordingResult",
     "diagnose_fleet",
     "diagnose_one",
     "expand_recordings",
     "fleet_report",
-    "fly_fleet",
-    "plan_fleet",
     "write_fleet_report",
 ]

@@ -1,5 +1,6 @@
 """A generated fleet: recordings of several aircraft over many days, with the slow changes a
-fleet's maintenance records would show.
+fleet's maintenance records would show, for ``companiond diagnose --fleet-report``
+(companiond.fleet) to read back.
 
 Every vehicle has its own manufacturing scatter, drawn once per vehicle within what a
 production line gives. Most vehicles are Aerosondes (their aileron and elevator
@@ -41,8 +42,8 @@ __all__ = ["FleetFlight", "fly_fleet", "plan_fleet"]
 SCATTER = {"aileron": 0.01, "elevator": 0.01, "thrust": 0.01, "drag": 0.001}
 FIRST_DAY = dt.date(2026, 3, 2)
 #: The airframe file each JSBSim aircraft is flown through and diagnosed against.
-JSBSIM_AIRFRAMES = {"c172p": Path(__file__).resolve().parents[1] / "diagnose" / "airframes"
-                    / "c172p.toml"}
+JSBSIM_AIRFRAMES = {"c172p": Path(__file__).resolve().parents[1] / "companiond" / "diagnose"
+                    / "airframes" / "c172p.toml"}
 #: The fleet run's per-vehicle airframe file (companiond.fleet.run.VEHICLE_AIRFRAME).
 VEHICLE_AIRFRAME = "airframe.toml"
 
