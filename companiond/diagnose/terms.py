@@ -54,6 +54,7 @@ from companiond.identify.structure import (
     product_candidates,
 )
 from companiond.identify.windows import (
+    ACTUATOR_EFFECTS,
     BATCH_AIRCRAFT,
     SENSOR_BIAS_COLUMNS,
     Windows,
@@ -198,10 +199,8 @@ def search_candidates(coefficient: str, regressors: dict) -> list[Candidate]:
 def _with_claimed_actuators(flight: Flight, airframe: Airframe, model: Model) -> Flight:
     """``flight`` with its commands passed through the actuator effects ``model`` claims (a
     lag, a delay, an effectiveness or an offset): the deflections the aircraft flew."""
-    from companiond.identify.windows import _ACTUATOR_EFFECTS  # the window chain's own list
-
     effects = [e for e in effects_of_params(model.theta[None], airframe, model.slot_map)
-               if e.name in _ACTUATOR_EFFECTS]
+               if e.name in ACTUATOR_EFFECTS]
     if not effects:
         return flight
     a = flight.arrays

@@ -80,6 +80,7 @@ from companiond.model.effects import (
 )
 
 __all__ = [
+    "ACTUATOR_EFFECTS",
     "FIT_CHANNELS",
     "OUTPUT_CHANNELS",
     "PARAM_NAMES",
@@ -207,7 +208,8 @@ _ACTUATOR_COLUMNS = [*(_IDX[c] for _, _, _, c, _, _ in _EFFECT_COLUMNS
                      *(_IDX[c] for c in ONSET_COLUMNS)]
 _TAU_COLUMNS = [_IDX[f"tau_{c}"] for c in _CH]
 _DELAY_COLUMNS = [_IDX[f"delay_{c}"] for c in _CH]
-_ACTUATOR_EFFECTS = ("actuator_lag", "actuator_delay", "control_effectiveness", "control_offset")
+#: The effects that act between a command and the deflection the aircraft flies.
+ACTUATOR_EFFECTS = ("actuator_lag", "actuator_delay", "control_effectiveness", "control_offset")
 
 
 def _slot(column: str, onset_slot) -> int | None:
@@ -426,7 +428,7 @@ def simulate_windows(
         cmd_g = cmd_w[:, n_pre - n_pre_g :]  # (W, n_pre_g + n_sub, 4)
         act_effects = [e for e in effects_of_params(np.repeat(params[act_first[g]], W, axis=0), airframe,
                                                     onset_slot)
-                       if e.name in _ACTUATOR_EFFECTS]
+                       if e.name in ACTUATOR_EFFECTS]
         if not act_effects:  # an ideal actuator: the deflection is the command
             d_u[:, g] = np.swapaxes(cmd_g[:, n_pre_g:], 0, 1)[:, None]
             continue
