@@ -70,7 +70,7 @@ from companiond.core.frames import R_ned_b_from_quaternion, euler_from_quaternio
 from companiond.identify.data import OUTPUT_CHANNELS, Flight, FlightArrays, RecordingUnusable
 from companiond.model.actuators import actuator_response
 from companiond.model.airframe import Airframe
-from companiond.model.dynamics import forces_moments, rigid_body_derivatives, rk4
+from companiond.model.dynamics import forces_moments, rk4_step
 from companiond.model.effects import (
     Effect,
     airframe_with_effects,
@@ -483,10 +483,6 @@ def simulate_windows(
             acc = np.full((x.shape[0], 3), np.nan)
         return np.column_stack([phi, th, psi, x[:, 10:13], pitot * Va, v_ned, acc])
 
-    def rates(x, d_eff, airframe_b, wind, gust, thrust):
-        f, m = forces_moments(x, d_eff, airframe_b, wind, gust, thrust)
-        return rigid_body_derivatives(x, f, m, airframe_b)
-
     for k in range(n_sub):
         tk = t_all[:, 0] + h * k
         if has_onset:
@@ -497,8 +493,7 @@ def simulate_windows(
             out[:, k // substeps, :] = outputs(x, airframe_b, d_eff, wind, gust, thrust, pitot)
         if k == n_sub - 1:
             break
-        x = rk4(lambda s, d=d_eff, af=airframe_b, w=wind, gs=gust, ts=thrust: rates(s, d, af, w, gs, ts),
-                x, h)
+        x = rk4_step(x, d_eff, h, airframe_b, wind, gust, thrust)
     out[..., 2] = measured[:, :1, 2] + _wrap(out[..., 2] - measured[:, :1, 2])
     if has_bias:  # the sensors report the true attitude and rates plus their offsets
         out[..., 0:2] += bias[:, None, 0:2]
