@@ -6,7 +6,7 @@
 - Async hygiene: every test that runs an event loop through :func:`run_async` must leave
   no task behind; a leftover task fails the test (STYLE.md rule 28).
 - Parallel runs: the suite runs on every core through pytest-xdist (``--dist loadgroup``
-  in pyproject.toml). :func:`pytest_collection_modifyitems` puts the tests that share a
+  in pyproject.toml), with one worker more than the CPUs (:func:`pytest_xdist_auto_num_workers`). :func:`pytest_collection_modifyitems` puts the tests that share a
   module- or class-scoped fixture in one group per module, so that one worker runs them
   one after the other and the fixture (a fleet flown, a recording identified) is built
   once, not once per worker; and it puts every real-SITL test in one group, so that two
@@ -68,6 +68,18 @@ def xdist_group_of(item: pytest.Item) -> str | None:
         if definitions and definitions[-1].scope in SHARED_SCOPES:
             return item.nodeid.split("::", 1)[0]
     return None
+
+
+def pytest_xdist_auto_num_workers(config) -> int | None:
+    """``-n logical`` / ``-n auto``: one worker per CPU, and one more.
+
+    Some tests are paced by the wall clock, not the CPU (real SITL firmware at a fixed speedup,
+    daemons flying in real time, a 30 s soak of a link): while they wait, the extra worker
+    keeps both cores busy. ``PYTEST_XDIST_AUTO_NUM_WORKERS`` still wins (xdist's own rule)."""
+    if os.environ.get("PYTEST_XDIST_AUTO_NUM_WORKERS"):
+        return None  # xdist reads it
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return (cpus or 1) + 1
 
 
 def pytest_collection_modifyitems(config, items) -> None:

@@ -152,37 +152,42 @@ def _smooth_air_velocity(y: np.ndarray, acc: np.ndarray, omega: np.ndarray, g_b:
         variance per step [m^2/s^2].
     """
     N = y.shape[0]
-    I6 = np.eye(6)
     Q = np.diag([q_var] * 3 + [1e-8 * dt] * 3)
     Rm = np.diag(r_var)
+    # the transition of each step, all at once: F_k = I + dt [[-[omega_{k-1} x], -I], [0, 0]]
+    F_all = np.broadcast_to(np.eye(6), (N, 6, 6)).copy()
+    w_ = omega[:-1]
+    F_all[1:, 0, 1], F_all[1:, 0, 2] = dt * w_[:, 2], -dt * w_[:, 1]
+    F_all[1:, 1, 0], F_all[1:, 1, 2] = -dt * w_[:, 2], dt * w_[:, 0]
+    F_all[1:, 2, 0], F_all[1:, 2, 1] = dt * w_[:, 1], -dt * w_[:, 0]
+    F_all[1:, 0:3, 3:6] = -dt * np.eye(3)
+    drive = dt * (acc[:-1] + g_b[:-1])  # (N - 1, 3)
     x = np.zeros((N, 6))
     P = np.zeros((N, 6, 6))
     xp_all = np.zeros((N, 6))
     Pp_all = np.zeros((N, 6, 6))
-    F_all = np.zeros((N, 6, 6))
     xk = np.concatenate([y[0], np.zeros(3)])
     Pk = np.diag(list(r_var) + [0.05**2] * 3)
     for k in range(N):
         if k > 0:
-            w_ = omega[k - 1]
-            Wx = np.array([[0, -w_[2], w_[1]], [w_[2], 0, -w_[0]], [-w_[1], w_[0], 0]])
-            F = I6.copy()
-            F[:3, :3] -= dt * Wx
-            F[:3, 3:] = -dt * np.eye(3)
-            F_all[k] = F
+            F = F_all[k]
             xk = F @ xk
-            xk[:3] += dt * (acc[k - 1] + g_b[k - 1])
+            xk[:3] += drive[k - 1]
             Pk = F @ Pk @ F.T + Q
         xp_all[k], Pp_all[k] = xk, Pk
-        S = Pk[:3, :3] + Rm
-        K = np.linalg.solve(S, Pk[:3, :]).T  # (6, 3)
+        K = np.linalg.solve(Pk[:3, :3] + Rm, Pk[:3, :]).T  # (6, 3)
         xk = xk + K @ (y[k] - xk[:3])
         Pk = Pk - K @ Pk[:3, :]
         x[k], P[k] = xk, Pk
+    # the smoother's gains C_k = P_k F_{k+1}^T Pp_{k+1}^-1 need only the forward pass: one
+    # batched solve; the backward sweep is then one small product a step
+    if N > 1:
+        C = np.swapaxes(np.linalg.solve(np.swapaxes(Pp_all[1:], 1, 2),
+                                        np.swapaxes(P[:-1] @ np.swapaxes(F_all[1:], 1, 2), 1, 2)),
+                        1, 2)
     xs = x.copy()
     for k in range(N - 2, -1, -1):
-        C = np.linalg.solve(Pp_all[k + 1].T, (P[k] @ F_all[k + 1].T).T).T
-        xs[k] = x[k] + C @ (xs[k + 1] - xp_all[k + 1])
+        xs[k] = x[k] + C[k] @ (xs[k + 1] - xp_all[k + 1])
     return xs[:, :3]
 
 

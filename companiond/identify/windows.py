@@ -483,6 +483,10 @@ def simulate_windows(
             acc = np.full((x.shape[0], 3), np.nan)
         return np.column_stack([phi, th, psi, x[:, 10:13], pitot * Va, v_ned, acc])
 
+    # Without the accelerometers the outputs need only the state, wind, gust and pitot gain
+    # of each grid step: kept, and computed for every step at once after the integration
+    # (one batch of elementwise functions instead of one per step).
+    kept = []
     for k in range(n_sub):
         tk = t_all[:, 0] + h * k
         if has_onset:
@@ -490,10 +494,20 @@ def simulate_windows(
         gust = gust_at(k, tk)
         d_eff = delta_true[k]
         if k % substeps == 0:
-            out[:, k // substeps, :] = outputs(x, airframe_b, d_eff, wind, gust, thrust, pitot)
+            if with_accel:
+                out[:, k // substeps, :] = outputs(x, airframe_b, d_eff, wind, gust, thrust, pitot)
+            else:
+                kept.append((x, wind, gust, pitot))
         if k == n_sub - 1:
             break
         x = rk4_step(x, d_eff, h, airframe_b, wind, gust, thrust)
+    if kept:
+        def steps(i, shape):  # (N * steps, *shape), candidate-major like ``out``
+            return np.stack([np.broadcast_to(np.asarray(s[i], float), (N, *shape)) for s in kept],
+                            axis=1).reshape(N * len(kept), *shape)
+
+        out[:] = outputs(steps(0, (13,)), None, None, steps(1, (3,)), steps(2, (3,)), None,
+                         steps(3, ())).reshape(out.shape)
     out[..., 2] = measured[:, :1, 2] + _wrap(out[..., 2] - measured[:, :1, 2])
     if has_bias:  # the sensors report the true attitude and rates plus their offsets
         out[..., 0:2] += bias[:, None, 0:2]

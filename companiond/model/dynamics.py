@@ -136,7 +136,12 @@ class _NumpyOps:
     sign = staticmethod(np.sign)
     expit = staticmethod(expit)
     maximum = staticmethod(np.maximum)
-    clip = staticmethod(np.clip)
+
+    @staticmethod
+    def clip(x, lo, hi):
+        # np.clip's numbers (NaN passes through) without its Python wrapper, ~10x its cost
+        # on the batch path's small arrays
+        return np.minimum(np.maximum(x, lo), hi)
 
     @staticmethod
     def table(alpha, table: _Table):
