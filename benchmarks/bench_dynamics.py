@@ -104,17 +104,21 @@ def with_extra_terms(airframe):
     return dataclasses.replace(airframe, extra_terms=terms)
 
 
-def baseline_core(revision: str):
-    """``companiond/model/dynamics.py`` as it was at git ``revision``, as a module of its own."""
+def module_at(revision: str, path: str, name: str):
+    """``path`` of the repository as it was at git ``revision``, as a module of its own."""
     root = Path(__file__).resolve().parents[1]
-    source = subprocess.run(["git", "-C", str(root), "show", f"{revision}:companiond/model/dynamics.py"],
+    source = subprocess.run(["git", "-C", str(root), "show", f"{revision}:{path}"],
                             capture_output=True, text=True, check=True).stdout
-    name = "companiond_dynamics_baseline"
     spec = importlib.util.spec_from_loader(name, loader=None)
     module = importlib.util.module_from_spec(spec)
     sys.modules[name] = module  # dataclasses resolve their annotations through it
-    exec(compile(source, f"{revision}:companiond/model/dynamics.py", "exec"), module.__dict__)
+    exec(compile(source, f"{revision}:{path}", "exec"), module.__dict__)
     return module
+
+
+def baseline_core(revision: str):
+    """``companiond/model/dynamics.py`` as it was at git ``revision``, as a module of its own."""
+    return module_at(revision, "companiond/model/dynamics.py", "companiond_dynamics_baseline")
 
 
 def bench_jsbsim(steps: int, repeats: int) -> tuple[float, str]:
