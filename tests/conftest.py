@@ -6,9 +6,10 @@
 - Async hygiene: every test that runs an event loop through :func:`run_async` must leave
   no task behind; a leftover task fails the test (STYLE.md rule 28).
 - Parallel runs: the suite runs on every core through pytest-xdist (``--dist loadgroup``
-  in pyproject.toml), with one worker more than the CPUs (:func:`pytest_xdist_auto_num_workers`). :func:`pytest_collection_modifyitems` puts the tests that share a
-  module- or class-scoped fixture in one group per module, so that one worker runs them
-  one after the other and the fixture (a fleet flown, a recording identified) is built
+  in pyproject.toml), with one worker more than the CPUs
+  (:func:`pytest_xdist_auto_num_workers`). :func:`pytest_collection_modifyitems` puts the
+  tests that share a module- or class-scoped fixture in one group per module, so that one
+  worker runs them one after the other and the fixture (a fleet flown, a recording identified) is built
   once, not once per worker; and it puts every real-SITL test in one group, so that two
   firmware processes never fly at once on a 2-core machine (their waits are in vehicle
   time, with wall-clock guards measured on one flight at a time). Hypothesis runs without
@@ -27,8 +28,8 @@ from pathlib import Path
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
-import pytest
-from hypothesis import settings
+import pytest  # noqa: E402
+from hypothesis import settings  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -2,11 +2,13 @@
 
 The golden file ``tests/data/model_golden.npz`` holds the model core's outputs, written by
 the model core as it was before the extra terms of contracts/dynamics.md were added (the
-note ``tests/data/model_golden.md`` says how). This test recomputes every one of them and
-asks for equality to the last bit: derivatives, forces and moments on a set of states on both
-paths (single-aircraft ``math`` and numpy batch, with and without wind, gusts, a thrust
-scale and per-aircraft coefficients), RK4 steps, an integrated flight of 15 s of doublets,
-a trim and its Jacobians, and a plant flight with wind, turbulence and an actuator lag.
+note ``tests/data/model_golden.md`` says how). This test recomputes every one of them: the
+single-aircraft path bit for bit, numpy's batch path to round-off (numpy picks its
+transcendental kernels by the CPU, so its last bits are the machine's): derivatives, forces
+and moments on a set of states on both paths (single-aircraft ``math`` and numpy batch,
+with and without wind, gusts, a thrust scale and per-aircraft coefficients), RK4 steps, an
+integrated flight of 15 s of doublets, a trim and its Jacobians, and a plant flight with wind,
+turbulence and an actuator lag.
 
 Regenerate (only when the model itself is meant to change): ``python
 tests/test_model_terms_identity.py --write``.
@@ -151,13 +153,68 @@ def test_golden_file_covers_every_output(golden, now):
     assert set(golden) == set(now)
 
 
-def test_every_output_is_bit_identical(golden, now):
-    differing = [k for k in sorted(golden)
-                 if golden[k].shape != now[k].shape
-                 or not np.array_equal(golden[k].view(np.uint64), now[k].view(np.uint64))]
-    detail = {k: float(np.max(np.abs(golden[k] - now[k]))) for k in differing
-              if golden[k].shape == now[k].shape}
-    assert not differing, detail
+#: outputs computed by Python's ``math`` on one aircraft (and the trims and Jacobians built on
+#: them): the same bits on any x86-64 machine, so compared bit for bit
+SCALAR_KEYS = ("single_xdot", "single_xdot_wind", "single_force", "single_moment", "single_step",
+               "flight_single", "trim_x13", "trim_delta", "turn_x13", "turn_delta",
+               "jacobian_A", "jacobian_B")
+#: numpy's batch path: numpy chooses its sin, cos, exp and arctan2 kernels by the CPU's SIMD
+#: extensions (AVX2 or AVX-512), and these differ in the last bits (measured: up to 40 ulp on
+#: one evaluation; the file was written with AVX2 kernels, and on an AVX-512 machine
+#: ``NPY_DISABLE_CPU_FEATURES="X86_V4 AVX512_ICL"`` gives its bits back exactly). The bound,
+#: relative to each output's largest magnitude, is far below any change of the model (a
+#: coefficient changed in its sixth digit moves the outputs by 2e-7)
+BATCH_RELATIVE_BOUND = 1e-13
+#: integrated flights carry those last bits through thousands of steps (and the plant's
+#: turbulence filter through 3000): measured 1.4e-16 for the batch flight, 3.9e-12 for the plant
+FLIGHT_RELATIVE_BOUND = 1e-9
+FLIGHT_KEYS = ("flight_batch", "plant_flight")
+
+
+def _differing(golden, now, keys, relative_bound):
+    out = {}
+    for k in keys:
+        if golden[k].shape != now[k].shape:
+            out[k] = "shape"
+            continue
+        scale = float(np.max(np.abs(golden[k])))
+        error = float(np.max(np.abs(golden[k] - now[k])))
+        if relative_bound == 0.0:
+            if not np.array_equal(golden[k].view(np.uint64), now[k].view(np.uint64)):
+                out[k] = error
+        elif not error <= relative_bound * scale:
+            out[k] = error / scale
+    return out
+
+
+def test_every_output_on_one_aircraft_is_bit_identical(golden, now):
+    assert not _differing(golden, now, SCALAR_KEYS, 0.0)
+
+
+def test_every_batch_output_is_the_same_model_to_round_off(golden, now):
+    batch_keys = sorted(set(golden) - set(SCALAR_KEYS) - set(FLIGHT_KEYS))
+    assert batch_keys and all(k.startswith("batch_") for k in batch_keys)
+    assert not _differing(golden, now, batch_keys, BATCH_RELATIVE_BOUND)
+    assert not _differing(golden, now, FLIGHT_KEYS, FLIGHT_RELATIVE_BOUND)
+
+
+def test_the_bounds_see_a_change_of_the_model(golden):
+    """A coefficient changed in its sixth digit is caught on the batch path and on the flights."""
+    changed = dataclasses.replace(AEROSONDE, aero=dataclasses.replace(
+        AEROSONDE.aero, C_m_alpha=AEROSONDE.aero.C_m_alpha * (1.0 + 1e-6)))
+    rng = np.random.default_rng(20260101)
+    x, delta = _states(rng, N_STATES)
+    moved = {"batch_xdot": derivatives(x, delta, changed)}
+    assert _differing(golden, moved, ["batch_xdot"], BATCH_RELATIVE_BOUND)
+    trim = trim_wings_level(AEROSONDE, 25.0)
+    x0 = np.tile(trim.x13, (4, 1))
+    per4 = _per_aircraft(np.random.default_rng(7), 4)
+    per4 = dataclasses.replace(per4, aero=dataclasses.replace(
+        per4.aero, C_m_alpha=per4.aero.C_m_alpha * (1.0 + 1e-6)))
+    controls = _doublets(1500)
+    moved["flight_batch"] = simulate(x0, np.repeat(controls[:, None, :], 4, axis=1), 0.01, per4,
+                                     wind_ned=np.array([2.0, -1.0, 0.0]))[::10]
+    assert _differing(golden, moved, ["flight_batch"], FLIGHT_RELATIVE_BOUND)
 
 
 def test_the_golden_flight_really_moves(golden):
