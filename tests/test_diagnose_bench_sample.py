@@ -32,7 +32,7 @@ pytestmark = pytest.mark.skipif(not SAMPLE.exists(), reason="bench sample not pr
 FLIGHTS = {
     "b01": None,          # damping error (roll)
     "b02": None,          # control effectiveness (elevator)
-    "b04": None,          # airspeed sensor scale from 139 s on
+    "b04": (70.0, 210.0),  # airspeed sensor scale from 139 s on
     "b06": None,          # actuator lag (rudder) + thrust scale
     "b07": None,          # turbulence from the start
     "b08": (20.0, 140.0),  # control offset (aileron) from 66 s on
@@ -46,10 +46,12 @@ ALIAS = {("control_offset", "aileron"): ("moment_bias", "roll"),
 SENSOR_BIAS = {"accelerometer": ("acc_bias", "bias_{}_m_s2", 0.05),
                "gyro": ("imu_gyro_bias", "bias_{}_rad_s", 0.001)}
 SETTINGS = Settings(max_windows=30)
-#: flights whose onset needs the default window count to be placed within 2 s (a change
-#: part-way is located between the windows around it: 30 windows over 268 s are 9 s apart,
-#: over b13's 140 s 4.7 s apart; every window of them is 3 s)
-FULL_WINDOWS = {"b04", "b13"}
+#: flights diagnosed with the default window count: b13's wind from 100 s on, on the 140 s
+#: around it, is placed within 2 s with them and nothing else is claimed; with 30 windows
+#: (4.7 s apart, every window 3 s) its onset comes 4.7 s late with a turbulence beside it, and
+#: on the 100 s around it a structural mismatch is claimed too (b04's step in the pitot's
+#: scale is placed within 2 s on the 140 s around it with 30 windows)
+FULL_WINDOWS = {"b13"}
 
 
 def _matches(truth: dict, f: dict) -> bool:

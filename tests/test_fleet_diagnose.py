@@ -1,9 +1,11 @@
 """Fleet diagnosis on Dask with real worker processes, on a small generated fleet.
 
-Three Aerosondes x four 20 s flights by the sim bridge: uav01's aileron loses 5 % a flight,
-uav02 gains parasitic drag after its second flight, uav03 only has its manufacturing
-scatter (the proof's 8 x 12 at 2 % a flight is benchmarks/bench_fleet.py; this is the same
-pipeline at a size the suite can afford). One extra file is not a recording at all.
+Three Aerosondes x three 20 s flights by the sim bridge and a Cessna on JSBSim: uav01's
+aileron loses 5 % a flight, uav02 gains parasitic drag after its first flight, uav03 and the
+Cessna only have their manufacturing scatter (the proof's 8 x 12 at 2 % a flight is
+benchmarks/bench_fleet.py; this is the same pipeline at a size the suite can afford: a
+trend is two flights outside the scatter up to the last, so three flights are the fewest
+that show one leaving it). One extra file is not a recording at all.
 """
 
 from __future__ import annotations
@@ -34,7 +36,7 @@ DASK = str(Path(sys.executable).with_name("dask"))
 def fleet(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("fleet")
     # three Aerosondes on the sim bridge and a Cessna on JSBSim (uav04, its airframe beside it)
-    plan = plan_fleet(4, 4, servo=1, drag=2, servo_loss=0.05, drag_rise=0.02, drag_after=2,
+    plan = plan_fleet(4, 3, servo=1, drag=2, servo_loss=0.05, drag_rise=0.02, drag_after=1,
                       jsbsim=1)
     fly_fleet(plan, out, duration_s=20.0, processes=2)
     (out / "uav03" / "uav03_2026-03-09_f05.tlog").write_bytes(b"not a telemetry log\n" * 50)
@@ -60,14 +62,14 @@ def test_the_trends_name_the_weakening_servo_and_the_drag_rise_and_no_healthy_ve
     # aileron; nothing else on uav01 and nothing on the other vehicles is named.
     assert set(named) - {("uav01", "aileron_effectiveness"), ("uav02", "parasitic_drag"),
                          ("uav01", "rudder_effectiveness")} == set(), named
-    assert named[("uav02", "parasitic_drag")]["leaves_scatter_at_flight"] == 3
+    assert named[("uav02", "parasitic_drag")]["leaves_scatter_at_flight"] == 2
     servo = named[("uav01", "aileron_effectiveness")]
-    assert servo["leaves_scatter_at_flight"] in (2, 3)  # 0.95 or 0.90 of nominal
+    assert servo["leaves_scatter_at_flight"] == 2  # 0.95 of nominal, then 0.90
     assert servo["slope_per_flight"] == pytest.approx(-0.05, abs=0.01)
     # grouped by vehicle and date, the failing file reported with its reason, not stopping
     assert [f["date"] for f in doc["vehicles"]["uav02"]["flights"]] == [
-        "2026-03-02", "2026-03-03", "2026-03-04", "2026-03-05"]
-    assert doc["recordings"] == 17 and doc["diagnosed"] == 16
+        "2026-03-02", "2026-03-03", "2026-03-04"]
+    assert doc["recordings"] == 13 and doc["diagnosed"] == 12
     # the Cessna is diagnosed against its own airframe and compared with its own type only
     assert doc["vehicles"]["uav04"]["aircraft"] == "c172p"
     assert {v["aircraft"] for k, v in doc["vehicles"].items() if k != "uav04"} == {"aerosonde"}
@@ -84,7 +86,7 @@ def test_a_rerun_diagnoses_only_what_is_new(report, fleet):
     proc = subprocess.run([*COMPANIOND, "diagnose", str(fleet), "--fleet-report", str(out),
                            "--workers", "0"], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
-    assert "17 of 17 recordings from the cache" in proc.stderr
+    assert "13 of 13 recordings from the cache" in proc.stderr
     assert json.loads((out / "fleet.json").read_text()) == doc
 
 
@@ -127,9 +129,10 @@ def test_a_dask_cluster_losing_a_worker_still_diagnoses_each_recording_once(flee
                                                                            tmp_path):
     out, doc, _ = report
     paths = [p for p in expand_recordings([str(fleet)]) if "f05" not in p.name]
-    # two healthy flights and the two with findings: the slow ones outlast the kill
-    chosen = [p for p in paths if p.name.startswith(("uav03", "uav01_2026-03-05",
-                                                     "uav02_2026-03-05"))][:4]
+    # a healthy flight and the last two with findings: the slow ones outlast the kill
+    chosen = [p for p in paths if p.name.startswith(("uav03_2026-03-02", "uav01_2026-03-04",
+                                                     "uav02_2026-03-04"))]
+    assert len(chosen) == 3
     port = free_port()
     procs = []
     env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}

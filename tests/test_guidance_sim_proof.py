@@ -14,7 +14,10 @@ bounded at 3 m and 2.5 m/s over the flight and reported per leg.
 
 The plots of planned against flown paths go to ``$COMPANIOND_PROOF_DIR`` (default: a
 pytest temporary folder, printed) as ``<scenario>/demo-path.png``: looked at, not
-asserted on. ``python benchmarks/bench_daemon.py --proof`` flies the same three longer.
+asserted on. ``python benchmarks/bench_daemon.py --proof`` flies the same three longer. The steady-wind
+case is ``companiond demo``'s own flight (the default scenario); beside the guidance targets
+each case checks the daemon's side: cycle latency, the mode events, lockstep held, and a
+tlog pymavlink reads back with the 25 Hz setpoints.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ import tomllib
 from pathlib import Path
 
 import pytest
+from pymavlink import mavutil
 
 import sim_bridge.scenario
 from companiond.demo import run_demo
@@ -54,7 +58,7 @@ CASES = {
 }
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture  # per test: the three flights may fly on different workers
 def proof_dir(tmp_path_factory) -> Path:
     folder = os.environ.get("COMPANIOND_PROOF_DIR")
     path = Path(folder) if folder else tmp_path_factory.mktemp("guidance-proof")
@@ -96,3 +100,14 @@ def test_mission_flown_within_the_vector_field_targets(case, proof_dir):
     # (measured in turbulence: RMS 1.5-1.8 m/s, last 1.2-2.5 m/s; steady wind: 0.3-1.0)
     assert result.extra["wind_error_rms_m_s"] < (1.5 if turbulence is None else 2.5)
     assert result.wind_error_m_s < (2.0 if turbulence is None else 3.5)
+    assert math.hypot(*result.wind_true_ne) == pytest.approx(wind)
+    # the daemon's side of the flight: its cycle latency, its mode events, lockstep held
+    # (the sim went on without the daemon's answer on under 2 % of its 50 Hz ticks)
+    assert 0 < result.latency_p50_ms <= result.latency_p99_ms
+    assert [e["to"] for e in result.events] == ["standby", "engaged", "standby"]
+    assert result.extra["lockstep_timeouts"] < 0.02 * 50 * result.extra["vehicle_s"]
+    # the daemon's tlog holds the whole flight, readable by pymavlink: 25 Hz setpoints
+    conn = mavutil.mavlink_connection(result.tlog)
+    sent = sum(1 for _ in iter(lambda: conn.recv_match(type="SET_ATTITUDE_TARGET"), None))
+    conn.close()
+    assert sent > 0.9 * 25 * DURATION_S
