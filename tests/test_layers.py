@@ -57,8 +57,8 @@ ALLOWED: dict[str, frozenset[str]] = {
     "diagnose": frozenset({"identify", "model", "hal", "core"}),
     "sim_bridge": frozenset({"model", "hal", "core"}),
     "fleet": frozenset({"diagnose", "identify", "model", "hal", "core", "package"}),
-    "daemon": frozenset({"stack", "monitor", "estimation", "guidance", "control", "model",
-                         "hal", "core", "package"}),
+    # DESIGN.md: "daemon, bus -> stack, monitor, hal, leaf": the pure core through the stack
+    "daemon": frozenset({"stack", "monitor", "hal", "core", "package"}),
     "commands": frozenset(FLOORS),
 }
 
@@ -244,6 +244,8 @@ def test_function_level_imports_say_why():
     ("companiond.model.dynamics", "companiond.cli", "(model) imports companiond.cli"),
     ("companiond.daemon.daemon", "sim_bridge.bridge", "(daemon) imports sim_bridge.bridge"),
     ("companiond.estimation.ekf", "hal.codec", "(estimation) imports hal.codec"),
+    ("companiond.daemon.daemon", "companiond.guidance.mission",
+     "(daemon) imports companiond.guidance.mission"),
 ])
 def test_a_forbidden_arrow_is_reported(monkeypatch, importer, imported, expected):
     extra = (importer, imported, 1, False)

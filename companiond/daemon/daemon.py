@@ -66,7 +66,6 @@ import numpy as np
 
 from companiond.bus import Bus
 from companiond.config import DaemonConfig
-from companiond.control.gains import ControlGains, gains_from_airframe
 from companiond.core.navigation import NavState
 from companiond.core.samples import (
     Attitude,
@@ -91,21 +90,6 @@ from companiond.daemon.logs import finite_json
 from companiond.daemon.monitoring import MonitorHook
 from companiond.daemon.separation import SeparationMonitor
 from companiond.daemon.tlogs import rotate_tlogs, tlog_path
-from companiond.estimation import EkfParams, EstimatorState, NavEstimate, estimate, initial_state
-from companiond.estimation import step as estimator_step
-from companiond.guidance.follower import GuidanceGains
-from companiond.guidance.manager import MissionPlan, command_loiter, plan_mission, start
-from companiond.guidance.mission import (
-    Home,
-    Mission,
-    MissionError,
-    MissionLimits,
-    default_mission,
-    load_mission,
-    mission_from_dict,
-    validate_mission,
-)
-from companiond.model.airframe import load_airframe
 from companiond.notify import Notifier, watchdog_interval_s
 from companiond.safety import (
     Engagement,
@@ -116,7 +100,35 @@ from companiond.safety import (
     stand_down_reason,
     transition,
 )
-from companiond.stack import GuidanceOutput, NavFrame, StackState, guidance_step, nav_frame
+from companiond.stack import (
+    ControlGains,
+    EkfParams,
+    EstimatorState,
+    GuidanceGains,
+    GuidanceOutput,
+    Home,
+    Mission,
+    MissionError,
+    MissionLimits,
+    MissionPlan,
+    NavEstimate,
+    NavFrame,
+    StackState,
+    command_loiter,
+    default_mission,
+    estimate,
+    estimator_step,
+    gains_from_airframe,
+    guidance_step,
+    initial_state,
+    load_airframe,
+    load_mission,
+    mission_from_dict,
+    nav_frame,
+    plan_mission,
+    start_plan,
+    validate_mission,
+)
 from companiond.stack import nav_from_estimate as stack_nav_from_estimate
 from hal import commands as cmds
 from hal.links import LinkConfig, open_link
@@ -392,7 +404,7 @@ class Daemon:
         nav = self._nav(est)
         if nav is None:
             return "no usable estimate yet"
-        self.stack = StackState(start(self.plan, nav.p_ned, nav.course))
+        self.stack = StackState(start_plan(self.plan, nav.p_ned, nav.course))
         self._last_cycle_vehicle_s = None
         self._handoff_due_s = -math.inf
         self._handoff_airspeed = None
@@ -652,7 +664,7 @@ class Daemon:
             self.mission, self.plan = mission, plan
             nav = self._nav()
             if self.engagement is Engagement.ENGAGED and nav is not None:
-                self.stack = StackState(start(plan, nav.p_ned, nav.course), self.stack.controller)
+                self.stack = StackState(start_plan(plan, nav.p_ned, nav.course), self.stack.controller)
             return True, "", {"waypoints": len(mission.waypoints)}
         if name == "loiter":
             if self.engagement is not Engagement.ENGAGED or self.stack is None:

@@ -7,7 +7,7 @@ import contextlib
 import json
 import sys
 
-from companiond.control.gains import ControlGains
+from companiond.stack import ControlGains
 
 __all__ = ["DESIGN_AIRSPEED_M_S", "GAINS_DESIGN_TIMEOUT_S", "design_gains_isolated"]
 
@@ -18,8 +18,7 @@ GAINS_DESIGN_TIMEOUT_S = 60.0
 
 _GAINS_CHILD = """\
 import dataclasses, json, sys
-from companiond.control.gains import gains_from_airframe
-from companiond.model.airframe import load_airframe
+from companiond.stack import gains_from_airframe, load_airframe
 gains = gains_from_airframe(load_airframe(sys.argv[1]), float(sys.argv[2]))
 print(json.dumps(dataclasses.asdict(gains)))
 """

@@ -50,7 +50,7 @@ from companiond.core.constants import GRAVITY
 from companiond.core.frames import geodetic_from_ned
 from companiond.core.navigation import NavState
 from companiond.core.setpoints import GuidanceCommand
-from companiond.guidance.mission import Home
+from companiond.stack import Home
 
 __all__ = ["GuidedPoint", "HandoffOrder", "HandoffParams", "handoff_point", "hold_end",
            "smoothed_airspeed", "speed_due"]

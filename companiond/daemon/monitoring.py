@@ -15,8 +15,8 @@ from __future__ import annotations
 from collections import deque
 
 from companiond.config import MonitorConfig
-from companiond.model.airframe import Airframe
 from companiond.monitor import Monitor, Verdict, outputs_from_servo_map
+from companiond.stack import Airframe
 
 __all__ = ["QUEUE_SAMPLES", "SLACK_BATCH", "MonitorHook"]
 

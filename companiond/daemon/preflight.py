@@ -17,7 +17,7 @@ import tempfile
 from pathlib import Path
 
 from companiond.config import DaemonConfig
-from companiond.guidance.mission import MissionError, load_mission
+from companiond.stack import MissionError, load_mission
 from hal.links import LinkError, check_link_url, load_signing_key, parse_url
 
 __all__ = ["check_data_dir", "preflight"]
