@@ -42,11 +42,9 @@ from companiond.model.airframe import load_airframe  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "benchmarks"))
+from bench_diagnose_sample import SAMPLE  # noqa: E402
 from bench_dynamics import module_at  # noqa: E402
 
-SAMPLE = Path("/work/shared/data/bench-sample")
-if not SAMPLE.exists():
-    SAMPLE = REPO.parent / "shared" / "data" / "bench-sample"
 #: (candidates, windows): a one-parameter fit's iteration, the same on a short flight, a
 #: screening batch
 SHAPES = ((2, 30), (2, 6), (9, 30), (100, 15))

@@ -204,16 +204,24 @@ def test_the_bounds_see_a_change_of_the_model(golden):
         AEROSONDE.aero, C_m_alpha=AEROSONDE.aero.C_m_alpha * (1.0 + 1e-6)))
     rng = np.random.default_rng(20260101)
     x, delta = _states(rng, N_STATES)
+    # the same inputs as the golden file's: the unchanged model is within the bound on them
+    assert not _differing(golden, {"batch_xdot": derivatives(x, delta, AEROSONDE)},
+                          ["batch_xdot"], BATCH_RELATIVE_BOUND)
     moved = {"batch_xdot": derivatives(x, delta, changed)}
     assert _differing(golden, moved, ["batch_xdot"], BATCH_RELATIVE_BOUND)
     trim = trim_wings_level(AEROSONDE, 25.0)
     x0 = np.tile(trim.x13, (4, 1))
     per4 = _per_aircraft(np.random.default_rng(7), 4)
+    controls = np.repeat(_doublets(1500)[:, None, :], 4, axis=1)
+
+    def flight(airframe):
+        return simulate(x0, controls, 0.01, airframe, wind_ned=np.array([2.0, -1.0, 0.0]))[::10]
+
+    assert not _differing(golden, {"flight_batch": flight(per4)}, ["flight_batch"],
+                          FLIGHT_RELATIVE_BOUND)
     per4 = dataclasses.replace(per4, aero=dataclasses.replace(
         per4.aero, C_m_alpha=per4.aero.C_m_alpha * (1.0 + 1e-6)))
-    controls = _doublets(1500)
-    moved["flight_batch"] = simulate(x0, np.repeat(controls[:, None, :], 4, axis=1), 0.01, per4,
-                                     wind_ned=np.array([2.0, -1.0, 0.0]))[::10]
+    moved["flight_batch"] = flight(per4)
     assert _differing(golden, moved, ["flight_batch"], FLIGHT_RELATIVE_BOUND)
 
 
