@@ -8,7 +8,7 @@ JSON line per test in ``$SUITE_CPU_DIR`` (default ``suite-cpu/``); run as a scri
 the table.
 
     PYTHONPATH=benchmarks python -m pytest -q -p suite_cpu    # the README's suite, recorded
-    python benchmarks/suite_cpu.py [--top 30] [DIR]            # the table
+    python benchmarks/suite_cpu.py [--top 30] [--schedule] [DIR]  # the table
 
 Children still running when a test ends (a session-wide server) are counted when reaped,
 under the test that reaps them. Wall seconds are each test's own, including its setup and
@@ -39,11 +39,12 @@ def _cpu_s() -> float:
 
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_protocol(item, nextitem):
-    cpu0, wall0 = _cpu_s(), time.monotonic()
+    cpu0, wall0, start = _cpu_s(), time.monotonic(), time.time()
     yield
     out = Path(os.environ.get("SUITE_CPU_DIR", DEFAULT_DIR))
     out.mkdir(parents=True, exist_ok=True)
-    record = {"test": item.nodeid, "cpu_s": _cpu_s() - cpu0, "wall_s": time.monotonic() - wall0}
+    record = {"test": item.nodeid, "cpu_s": _cpu_s() - cpu0, "wall_s": time.monotonic() - wall0,
+              "start": start, "worker": os.environ.get("PYTEST_XDIST_WORKER", "main")}
     with open(out / f"{os.getpid()}.jsonl", "a") as f:
         f.write(json.dumps(record) + "\n")
 
@@ -61,11 +62,41 @@ def per_file(folder: Path) -> dict[str, tuple[float, float, int]]:
     return {k: (v[0], v[1], int(v[2])) for k, v in totals.items()}
 
 
+def schedule(folder: Path) -> list[str]:
+    """Lines on how the workers' time was spread: each worker's busy time and when it ran out
+    of work, from the first test's start (a worker idle long before the last one ends holds
+    no test that could have moved), and the tests still running at the end."""
+    records = [json.loads(line) for path in sorted(folder.glob("*.jsonl"))
+               for line in path.read_text().splitlines()]
+    records = [r for r in records if "start" in r]
+    if not records:
+        return []
+    t0 = min(r["start"] for r in records)
+    end = max(r["start"] + r["wall_s"] for r in records)
+    lines = [f"first test to last: {end - t0:.0f} s"]
+    workers: dict[str, list[dict]] = defaultdict(list)
+    for r in records:
+        workers[r["worker"]].append(r)
+    for name, own in sorted(workers.items()):
+        busy = sum(r["wall_s"] for r in own)
+        last = max(r["start"] + r["wall_s"] for r in own) - t0
+        lines.append(f"  {name}: {len(own)} tests, busy {busy:.0f} s, out of work at {last:.0f} s")
+    tail = sorted((r for r in records if r["start"] + r["wall_s"] > end - 60.0),
+                  key=lambda r: r["start"])
+    lines.append("running in the last 60 s:")
+    lines += [f"  {r['worker']}: {r['test']} ({r['start'] - t0:.0f} s to "
+              f"{r['start'] + r['wall_s'] - t0:.0f} s)" for r in tail]
+    return lines
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("folder", nargs="?", default=os.environ.get("SUITE_CPU_DIR", DEFAULT_DIR),
                         help="the records' folder (default: $SUITE_CPU_DIR or suite-cpu/)")
     parser.add_argument("--top", type=int, default=30, help="files shown (default 30)")
+    parser.add_argument("--schedule", action="store_true",
+                        help="also each worker's busy time, when it ran out of work, and the "
+                             "tests of the last minute")
     args = parser.parse_args(argv)
     folder = Path(args.folder)
     files = per_file(folder) if folder.is_dir() else {}
@@ -81,6 +112,8 @@ def main(argv: list[str] | None = None) -> int:
     print("| file | CPU s | wall s | tests | share of CPU |\n|---|---|---|---|---|")
     for name, (c, w, n) in sorted(files.items(), key=lambda kv: -kv[1][0])[:args.top]:
         print(f"| {Path(name).stem} | {c:.1f} | {w:.1f} | {n} | {100 * c / cpu:.1f} % |")
+    if args.schedule:
+        print("\n".join(schedule(folder)))
     return 0
 
 

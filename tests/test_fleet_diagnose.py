@@ -22,7 +22,7 @@ import pytest
 from free_port import free_port
 
 from companiond.fleet import diagnose_fleet, diagnose_one, expand_recordings
-from companiond.fleet.run import recording_key
+from companiond.fleet.run import largest_first, recording_key
 from companiond.model.airframe import airframe_to_toml, load_airframe
 from sim_bridge.fleet import fly_fleet, plan_fleet
 
@@ -103,6 +103,16 @@ def test_a_vehicle_with_its_own_airframe_gets_the_document_diagnose_gives_that_f
                         2)
     cached = json.loads((out / "cache" / f"{key}.json").read_text())["document"]
     assert json.loads(alone.read_text()) == cached
+
+
+def test_the_largest_recordings_go_first_and_a_vanished_one_last(tmp_path):
+    sizes = {"small": 10, "large": 3000, "medium": 200}
+    todo = {}
+    for name, size in sizes.items():
+        (tmp_path / f"{name}.tlog").write_bytes(b"x" * size)
+        todo[name] = tmp_path / f"{name}.tlog"
+    todo["gone"] = tmp_path / "gone.tlog"  # never written: its own task reports it
+    assert [key for key, _ in largest_first(todo)] == ["large", "medium", "small", "gone"]
 
 
 def test_without_dask_or_with_a_bad_input_one_line_and_exit_2(tmp_path):

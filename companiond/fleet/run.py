@@ -252,6 +252,17 @@ def require_dask() -> None:
         raise FleetError(MISSING_DASK) from None
 
 
+def largest_first(todo: dict[str, Path]) -> list[tuple[str, Path]]:
+    """``todo``'s ``(key, path)`` items, the largest file first (its size stands for its
+    diagnosis's cost; a file that has gone counts as empty, and its task reports why)."""
+    def size(item: tuple[str, Path]) -> int:
+        try:
+            return item[1].stat().st_size
+        except OSError:
+            return 0
+    return sorted(todo.items(), key=lambda item: -size(item))
+
+
 def _run_on_dask(todo: dict[str, Path], airframe_of: dict[str, str], max_effects: int,
                  scheduler: str | None, workers: int, finished, stats: dict) -> int:
     try:
@@ -277,9 +288,14 @@ def _run_on_dask(todo: dict[str, Path], airframe_of: dict[str, str], max_effects
         raise FleetError(f"no Dask scheduler answers at {scheduler}: {exc}") from None
     try:
         n_workers = len(client.scheduler_info()["workers"])
+        # the largest recordings first (a recording's size stands for its cost): the last
+        # tasks the workers pick up are then the short ones, so the run does not end on one
+        # worker finishing a long recording while the others wait
+        by_size = largest_first(todo)
         futures = {client.submit(diagnose_one, str(path), airframe_of[key], max_effects,
-                                 key=f"diagnose-{key}", pure=False): key
-                   for key, path in todo.items()}
+                                 key=f"diagnose-{key}", pure=False,
+                                 priority=len(by_size) - rank): key
+                   for rank, (key, path) in enumerate(by_size)}
         t_submit = time.monotonic()
         for future in as_completed(futures):
             key = futures[future]
