@@ -65,7 +65,7 @@ def per_file(folder: Path) -> dict[str, tuple[float, float, int]]:
 def schedule(folder: Path) -> list[str]:
     """Lines on how the workers' time was spread: each worker's busy time and when it ran out
     of work, from the first test's start (a worker idle long before the last one ends holds
-    no test that could have moved), and the tests still running at the end."""
+    no test that could have moved), and the longer tests still running at the end."""
     records = [json.loads(line) for path in sorted(folder.glob("*.jsonl"))
                for line in path.read_text().splitlines()]
     records = [r for r in records if "start" in r]
@@ -81,9 +81,10 @@ def schedule(folder: Path) -> list[str]:
         busy = sum(r["wall_s"] for r in own)
         last = max(r["start"] + r["wall_s"] for r in own) - t0
         lines.append(f"  {name}: {len(own)} tests, busy {busy:.0f} s, out of work at {last:.0f} s")
-    tail = sorted((r for r in records if r["start"] + r["wall_s"] > end - 60.0),
+    tail = sorted((r for r in records
+                   if r["start"] + r["wall_s"] > end - 60.0 and r["wall_s"] >= 2.0),
                   key=lambda r: r["start"])
-    lines.append("running in the last 60 s:")
+    lines.append("tests of 2 s or more running in the last 60 s:")
     lines += [f"  {r['worker']}: {r['test']} ({r['start'] - t0:.0f} s to "
               f"{r['start'] + r['wall_s'] - t0:.0f} s)" for r in tail]
     return lines

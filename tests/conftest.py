@@ -12,7 +12,8 @@
   worker runs them one after the other and the fixture (a fleet flown, a recording identified) is built
   once, not once per worker; and it puts every real-SITL test in one group, so that two
   firmware processes never fly at once on a 2-core machine (their waits are in vehicle
-  time, with wall-clock guards measured on one flight at a time). Hypothesis runs without
+  time, with wall-clock guards measured on one flight at a time). The ``slow`` tests are
+  collected first, so that the run does not end on one of them. Hypothesis runs without
   its per-example deadline (the ``suite`` profile) for the same reason: no timing asserts.
 """
 
@@ -88,6 +89,10 @@ def pytest_collection_modifyitems(config, items) -> None:
         group = xdist_group_of(item)
         if group is not None:
             item.add_marker(pytest.mark.xdist_group(group))
+    # The long tests first (``slow``; a stable sort keeps every other order): xdist hands out
+    # work in collection order (after its groups), so a parallel run then ends on short tests
+    # that even out the workers, not on one long flight while the other workers stand idle.
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)
 
 
 @pytest.fixture(scope="session")

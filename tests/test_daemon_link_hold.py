@@ -20,6 +20,7 @@ import time
 import tomllib
 
 import numpy as np
+import pytest
 from conftest import run_async
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -109,6 +110,7 @@ def _count_heartbeats(sim_port) -> list:
     return sent
 
 
+@pytest.mark.slow
 def test_stray_traffic_beside_the_vehicle_for_30_s(tmp_path, async_run):
     config = DaemonConfig(control=ControlConfig(autostart=False, rate_hz=50.0),
                           vehicle=VehicleConfig(stream_rate_hz=50.0))

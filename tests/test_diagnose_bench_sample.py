@@ -86,6 +86,7 @@ def _param_error(truth: dict, f: dict, nominal_mass: float) -> float | None:
     return abs(p[key] - t[key]) / abs(t[key])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("flight", list(FLIGHTS))
 def test_the_true_effects_and_nothing_else(flight):
     folder = SAMPLE / flight

@@ -65,6 +65,7 @@ def _says_the_structure_is_weighed(doc: dict, enough_windows: bool = True) -> No
     assert "noise level" in structure[0]["explanation"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("flight", ["alfa-no-failure", "alfa-engine-failure", "alfa-elevator-failure"])
 def test_alfa_against_another_aircraft_is_structural_and_not_absurd(flight):
     af = load_airframe("aerosonde")

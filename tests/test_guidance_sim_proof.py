@@ -67,6 +67,7 @@ def proof_dir(tmp_path_factory) -> Path:
     return path
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", list(CASES))
 def test_mission_flown_within_the_vector_field_targets(case, proof_dir):
     wind, turbulence = CASES[case]

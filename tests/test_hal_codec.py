@@ -529,6 +529,7 @@ def _packets(data: bytes) -> list[bytes]:
     return out
 
 
+@pytest.mark.slow
 def test_direct_decode_of_every_frame_of_the_sitl_flight(sitl_flight):
     """Every frame of the real ArduPlane SITL flight, one datagram per packet and as a
     stream cut in 1000-byte reads (frames split across reads): identical either way."""
