@@ -36,9 +36,10 @@ from collections import defaultdict
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
+from companiond import one_blas_thread
+
 # as `companiond diagnose` does (companiond/commands/diagnose.py): one BLAS thread per process
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
+one_blas_thread()
 
 import numpy as np  # noqa: E402
 

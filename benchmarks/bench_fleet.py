@@ -31,8 +31,9 @@ import time
 import warnings
 from pathlib import Path
 
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")  # one core per diagnosis, as the workers run it
+from companiond import one_blas_thread
+
+one_blas_thread()  # one core per diagnosis, as the workers run it
 
 from distributed import Client, LocalCluster  # noqa: E402
 

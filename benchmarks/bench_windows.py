@@ -26,13 +26,13 @@ Run: ``python benchmarks/bench_windows.py [--baseline efb6464] [--rounds 7] [--f
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
 from pathlib import Path
 
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")  # as `companiond diagnose` runs
+from companiond import one_blas_thread
+
+one_blas_thread()  # as `companiond diagnose` runs
 
 import numpy as np  # noqa: E402
 

@@ -23,11 +23,12 @@ import asyncio
 import os
 from pathlib import Path
 
+from companiond import one_blas_thread
+
 # One BLAS thread per process, as `companiond diagnose` runs: the suite's workers already use
 # every core, and a multi-threaded BLAS beside them only adds threads that spin for its small
 # matrix products. Set before numpy loads (a user's own setting wins); child processes inherit it.
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
+one_blas_thread()
 
 import pytest  # noqa: E402
 from hypothesis import settings  # noqa: E402

@@ -21,6 +21,7 @@ from pathlib import Path
 import pytest
 from free_port import free_port
 
+from companiond import BLAS_THREAD_VARIABLES
 from companiond.fleet import diagnose_fleet, diagnose_one, expand_recordings
 from companiond.fleet.run import largest_first, recording_key
 from companiond.model.airframe import airframe_to_toml, load_airframe
@@ -145,7 +146,7 @@ def test_a_dask_cluster_losing_a_worker_still_diagnoses_each_recording_once(flee
     assert len(chosen) == 3
     port = free_port()
     procs = []
-    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+    env = {**os.environ, **dict.fromkeys(BLAS_THREAD_VARIABLES, "1")}  # one core per worker
     try:
         procs.append(subprocess.Popen([DASK, "scheduler", "--host", "127.0.0.1", "--port",
                                        str(port), "--no-dashboard"], env=env,

@@ -38,7 +38,7 @@ FLOORS: dict[str, tuple[str, ...]] = {
                  "companiond.ground", "companiond.demo_fleet", "companiond.__main__"),
     # fleet diagnosis: diagnose's public entry point over many recordings, and the report
     "fleet": ("companiond.fleet",),
-    "package": ("companiond",),  # companiond/__init__.py: the version, nothing else
+    "package": ("companiond",),  # companiond/__init__.py: the version and the BLAS setting
 }
 
 #: floor -> the floors it may import (besides itself). Read top to bottom it is the block

@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import os
 import sys
+
+from companiond import one_blas_thread
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -45,11 +46,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    # The diagnosis batches its work itself (candidate models x windows); a multi-threaded
-    # BLAS only adds threads that spin for the small matrix products it does on 2 cores.
-    # Set before numpy loads (the user's own setting wins).
-    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ.setdefault(var, "1")
+    # before numpy loads (one_blas_thread says why)
+    one_blas_thread()
     # several recordings: the fleet run, its own module (after the BLAS setting above)
     from companiond.commands.fleet_diagnose import one_recording, run_fleet_report
 

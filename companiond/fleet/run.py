@@ -30,7 +30,6 @@ import dataclasses
 import glob
 import hashlib
 import json
-import os
 import sys
 import time
 from collections.abc import Callable, Iterable
@@ -38,7 +37,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from companiond import __version__
+from companiond import __version__, one_blas_thread
 from companiond.diagnose import SCHEMA, RecordingUnusable, Settings, diagnose_recording
 from companiond.model.airframe import AirframeError, airframe_to_toml, load_airframe
 
@@ -272,8 +271,7 @@ def _run_on_dask(todo: dict[str, Path], airframe_of: dict[str, str], max_effects
         raise FleetError(MISSING_DASK) from None
     # One BLAS thread per worker process (the workers inherit the environment): each
     # diagnosis is one core's worth of small matrix products.
-    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ.setdefault(var, "1")
+    one_blas_thread()
     cluster = None
     try:
         if scheduler is None:
