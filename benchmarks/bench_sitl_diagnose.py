@@ -7,7 +7,8 @@ effect with an onset, at the start of the third GUIDED leg. A user's view: the a
 is identified from the healthy (calm) flight with ``companiond identify --template
 companiond/diagnose/airframes/sitl_plane.toml`` (SIM_Plane transcribed), and each flight is read with
 ``companiond diagnose FLIGHT --airframe IDENTIFIED --reference HEALTHY --json OUT`` as a
-subprocess of the public command line. Printed per flight: the effect injected, what
+subprocess of the public command line (against the template itself when identify refuses to
+write an airframe, exit 2, as a user would then). Printed per flight: the effect injected, what
 diagnose claimed (its claims' effect, target and parameters), the p-value of the claim
 (or of the best candidate when nothing was claimed) and the wall time.
 
@@ -116,10 +117,15 @@ def main(argv: list[str] | None = None) -> int:
     if not airframe.exists():
         code, wall, last = run([*cli, "identify", "--template", str(TEMPLATE), "--out",
                                 str(airframe), str(healthy)])
-        if code:
+        if code == 2:  # identify refused: a user diagnoses against the template then
+            print(f"identify refused ({code}): {last}; diagnosing against the template "
+                  f"{TEMPLATE.name}", flush=True)
+            airframe = TEMPLATE
+        elif code:
             print(f"identify failed ({code}): {last}", file=sys.stderr)
             return 1
-        print(f"identified {airframe} from {healthy} in {wall:.0f} s")
+        else:
+            print(f"identified {airframe} from {healthy} in {wall:.0f} s")
     print("| flight | effect injected | diagnose claimed | p-value | exit | wall |")
     print("|---|---|---|---|---|---|")
     for name in args.only:
