@@ -39,7 +39,7 @@ from distributed import Client, LocalCluster  # noqa: E402
 
 from companiond.fleet import diagnose_fleet, fleet_report, write_fleet_report  # noqa: E402
 from companiond.fleet.report import summary_lines  # noqa: E402
-from companiond.fleet.run import airframe_for, diagnose_one  # noqa: E402
+from companiond.fleet.run import airframe_for, diagnose_one, local_cluster  # noqa: E402
 from sim_bridge.fleet import fly_fleet, plan_fleet  # noqa: E402
 
 CONFIGS = (("serial (in process)", 0), ("LocalCluster, 1 worker", 1),
@@ -47,11 +47,10 @@ CONFIGS = (("serial (in process)", 0), ("LocalCluster, 1 worker", 1),
 
 
 def _started_cluster(workers: int, warm_up: Path) -> tuple[LocalCluster, float, float]:
-    """A LocalCluster as diagnose_fleet starts one, its start time and its warm-up time
+    """The LocalCluster diagnose_fleet starts, its start time and its warm-up time
     (every worker diagnoses ``warm_up`` once: the imports and first-call costs)."""
     t0 = time.monotonic()
-    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                           dashboard_address=None, silence_logs=40)
+    cluster = local_cluster(workers)
     started = time.monotonic() - t0
     t0 = time.monotonic()
     with Client(cluster) as client:

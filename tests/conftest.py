@@ -25,9 +25,7 @@ from pathlib import Path
 
 from companiond import one_blas_thread
 
-# One BLAS thread per process, as `companiond diagnose` runs: the suite's workers already use
-# every core, and a multi-threaded BLAS beside them only adds threads that spin for its small
-# matrix products. Set before numpy loads (a user's own setting wins); child processes inherit it.
+# as `companiond diagnose` runs: the suite's workers already use every core (before numpy loads)
 one_blas_thread()
 
 import pytest  # noqa: E402

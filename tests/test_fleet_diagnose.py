@@ -21,7 +21,6 @@ from pathlib import Path
 import pytest
 from free_port import free_port
 
-from companiond import BLAS_THREAD_VARIABLES
 from companiond.fleet import diagnose_fleet, diagnose_one, expand_recordings
 from companiond.fleet.run import largest_first, recording_key
 from companiond.model.airframe import airframe_to_toml, load_airframe
@@ -146,15 +145,14 @@ def test_a_dask_cluster_losing_a_worker_still_diagnoses_each_recording_once(flee
     assert len(chosen) == 3
     port = free_port()
     procs = []
-    env = {**os.environ, **dict.fromkeys(BLAS_THREAD_VARIABLES, "1")}  # one core per worker
     try:
         procs.append(subprocess.Popen([DASK, "scheduler", "--host", "127.0.0.1", "--port",
-                                       str(port), "--no-dashboard"], env=env,
+                                       str(port), "--no-dashboard"],
                                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         for _ in range(2):
             procs.append(subprocess.Popen([DASK, "worker", f"tcp://127.0.0.1:{port}",
                                            "--nthreads", "1", "--nworkers", "1",
-                                           "--no-dashboard"], env=env, start_new_session=True,
+                                           "--no-dashboard"], start_new_session=True,
                                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         from distributed import Client  # the test's own look at the cluster
 

@@ -37,13 +37,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from companiond import __version__, one_blas_thread
+from companiond import __version__
 from companiond.diagnose import SCHEMA, RecordingUnusable, Settings, diagnose_recording
 from companiond.model.airframe import AirframeError, airframe_to_toml, load_airframe
 
 __all__ = ["RECORDING_SUFFIXES", "VEHICLE_AIRFRAME", "FleetError", "FleetResult", "RecordingResult",
-           "airframe_for", "diagnose_fleet", "diagnose_one", "expand_recordings", "recording_key",
-           "require_dask"]
+           "airframe_for", "diagnose_fleet", "diagnose_one", "expand_recordings", "largest_first",
+           "local_cluster", "recording_key", "require_dask"]
 
 #: What a folder is searched for (recording.md's formats); never a ``*.truth.json`` sidecar.
 RECORDING_SUFFIXES = (".tlog", ".bin", ".csv")
@@ -254,29 +254,38 @@ def require_dask() -> None:
 def largest_first(todo: dict[str, Path]) -> list[tuple[str, Path]]:
     """``todo``'s ``(key, path)`` items, the largest file first (its size stands for its
     diagnosis's cost; a file that has gone counts as empty, and its task reports why)."""
-    def size(item: tuple[str, Path]) -> int:
+    def size(path: Path) -> int:
         try:
-            return item[1].stat().st_size
+            return path.stat().st_size
         except OSError:
             return 0
-    return sorted(todo.items(), key=lambda item: -size(item))
+    return sorted(todo.items(), key=lambda item: -size(item[1]))
+
+
+def local_cluster(workers: int):
+    """The LocalCluster a fleet run starts: ``workers`` processes of one thread each (a
+    diagnosis is one core's numpy), quiet, no dashboard, on this machine's loopback. Dask's
+    nanny starts each worker with one BLAS thread (``distributed.nanny.pre-spawn-environ``)."""
+    try:
+        # Dask is the optional `fleet` extra: imported only when a fleet run needs it
+        from distributed import LocalCluster
+    except ImportError:
+        raise FleetError(MISSING_DASK) from None
+    return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                        dashboard_address=None, silence_logs=40)
 
 
 def _run_on_dask(todo: dict[str, Path], airframe_of: dict[str, str], max_effects: int,
                  scheduler: str | None, workers: int, finished, stats: dict) -> int:
     try:
         # Dask is the optional `fleet` extra: imported only when a fleet run needs it
-        from distributed import Client, LocalCluster, as_completed
+        from distributed import Client, as_completed
     except ImportError:
         raise FleetError(MISSING_DASK) from None
-    # One BLAS thread per worker process (the workers inherit the environment): each
-    # diagnosis is one core's worth of small matrix products.
-    one_blas_thread()
     cluster = None
     try:
         if scheduler is None:
-            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                   dashboard_address=None, silence_logs=40)
+            cluster = local_cluster(workers)
             client = Client(cluster)
         else:
             client = Client(scheduler, timeout=SCHEDULER_TIMEOUT_S)
